@@ -1,0 +1,8 @@
+"""The simulated world: rigid-body physics and vehicle profiles.
+
+Frames (as in PX4): world NED (x north, y east, z down), body FRD (x forward, y right,
+z down). Quaternions are Hamilton, scalar first, ``q = (w, x, y, z)``, rotating body FRD
+vectors into world NED. SI units throughout.
+
+``sim`` never imports ``rcac_companion``.
+"""
