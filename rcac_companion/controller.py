@@ -1,0 +1,167 @@
+"""The paper's modified cascaded P-PI law: six SISO loops, 18 gains.
+
+Each loop (x, y, z on position; roll, pitch, yaw on 3-2-1 Euler angles):
+
+    e   = r - y
+    e_v = k_p1 e + [r'] - y'            (r' only with velocity feed-forward)
+    u   = k_p1 e + k_p2 e_v + k_i int(e_v)  = Phi theta,
+    Phi = [e, e_v, int(e_v)],  theta = [k_p1, k_p2, k_i]
+
+The outer loops output the desired force F_d in world NED [N]; F_d sets the thrust and the
+desired roll and pitch (body -z along F_d, yaw from the reference); the inner loops output
+the body torque [N m]. Units of the gains: outer k_p2 [N/(m/s)], k_i [N/m]; inner k_p2
+[N m/(rad/s)], k_i [N m/rad]; k_p1 is [1/s] inside e_v and a stiffness [N/m] or [N m/rad]
+in the direct term (the law is not homogeneous in units, so learned numbers mean something
+only in SI units).
+
+Every option that changes the law is a field of :class:`ControllerOptions`. The defaults
+reproduce the paper's law: gravity feed-forward on (without it the z gains start at zero, F_d
+is horizontal and the vehicle tumbles), no velocity feed-forward, thrust = |F_d|, no limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+from numba import njit
+
+LOOPS: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
+"""The six loops in the order used everywhere (gains files, arrays, plots)."""
+OUTER_LOOPS = LOOPS[:3]
+INNER_LOOPS = LOOPS[3:]
+GAIN_NAMES: tuple[str, ...] = ("k_p1", "k_p2", "k_i")
+
+
+class ThrustMode(Enum):
+    """How the thrust magnitude follows from the desired force F_d."""
+
+    MAGNITUDE = "magnitude"
+    """T = |F_d| (the paper: 'modulating the total force')."""
+    PROJECTED = "projected"
+    """T = -F_d . (R e3), the part of F_d along the current thrust axis, clipped at 0."""
+
+    @classmethod
+    def parse(cls, value: str) -> ThrustMode:
+        try:
+            return cls(value)
+        except ValueError:
+            choices = ", ".join(m.value for m in cls)
+            raise ValueError(f"unknown thrust_mode {value!r}; choices: {choices}") from None
+
+
+# Indices of the option vector handed to the compiled closed loop.
+OPT_GRAVITY_FF, OPT_VELOCITY_FF, OPT_PROJECTED, OPT_MAX_THRUST, OPT_MAX_TILT = 0, 1, 2, 3, 4
+OPT_MAX_TORQUE = 5  # three entries
+OPT_SIZE = 8
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """Switches that change the P-PI law. Defaults reproduce the paper.
+
+    Attributes:
+        gravity_feedforward: add m g (upwards) to F_d.
+        velocity_feedforward: use e_v = k_p1 e + r' - y' in the outer loops (as PX4 does).
+        thrust_mode: see :class:`ThrustMode`.
+        max_thrust_n: upper thrust limit [N], or None for none.
+        max_tilt_deg: limit of the desired tilt from vertical [deg], or None.
+        max_torque_nm: per-axis body torque limits (x, y, z) [N m], or None.
+    """
+
+    gravity_feedforward: bool = True
+    velocity_feedforward: bool = False
+    thrust_mode: ThrustMode = ThrustMode.MAGNITUDE
+    max_thrust_n: float | None = None
+    max_tilt_deg: float | None = None
+    max_torque_nm: tuple[float, float, float] | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        if self.max_thrust_n is not None and not self.max_thrust_n > 0.0:
+            raise ValueError(f"max_thrust_n must be positive, got {self.max_thrust_n}")
+        if self.max_tilt_deg is not None and not 0.0 < self.max_tilt_deg < 90.0:
+            raise ValueError(f"max_tilt_deg must be in (0, 90), got {self.max_tilt_deg}")
+        if self.max_torque_nm is not None and (
+            len(self.max_torque_nm) != 3 or not all(t > 0.0 for t in self.max_torque_nm)
+        ):
+            raise ValueError(f"max_torque_nm needs three positive limits, got {self.max_torque_nm}")
+
+    def as_array(self) -> np.ndarray:
+        """The option vector of the compiled closed loop (inf means no limit)."""
+        opts = np.full(OPT_SIZE, np.inf)
+        opts[OPT_GRAVITY_FF] = float(self.gravity_feedforward)
+        opts[OPT_VELOCITY_FF] = float(self.velocity_feedforward)
+        opts[OPT_PROJECTED] = float(self.thrust_mode is ThrustMode.PROJECTED)
+        if self.max_thrust_n is not None:
+            opts[OPT_MAX_THRUST] = self.max_thrust_n
+        if self.max_tilt_deg is not None:
+            opts[OPT_MAX_TILT] = math.radians(self.max_tilt_deg)
+        if self.max_torque_nm is not None:
+            opts[OPT_MAX_TORQUE:OPT_MAX_TORQUE + 3] = self.max_torque_nm
+        return opts
+
+    def as_dict(self) -> dict:
+        """Plain-data form for files (None entries omitted, as TOML has no null)."""
+        d = {
+            "gravity_feedforward": self.gravity_feedforward,
+            "velocity_feedforward": self.velocity_feedforward,
+            "thrust_mode": self.thrust_mode.value,
+        }
+        if self.max_thrust_n is not None:
+            d["max_thrust_n"] = self.max_thrust_n
+        if self.max_tilt_deg is not None:
+            d["max_tilt_deg"] = self.max_tilt_deg
+        if self.max_torque_nm is not None:
+            d["max_torque_nm"] = list(self.max_torque_nm)
+        return d
+
+
+@njit(cache=True, inline="always")
+def ppi_loop(kp1, kp2, ki, e, y_rate, integral, rate_ff):
+    """One P-PI loop: returns ``(u, e_v)`` for error ``e = r - y``, measured rate ``y'`` and
+    ``integral = int(e_v)``; ``rate_ff`` is r' (0 without velocity feed-forward)."""
+    e_v = kp1 * e + rate_ff - y_rate
+    return kp1 * e + kp2 * e_v + ki * integral, e_v
+
+
+@njit(cache=True, inline="always")
+def force_to_attitude(fx, fy, fz, yaw, r13, r23, r33, projected, max_tilt):
+    """Thrust [N] and desired roll, pitch [rad] that realize the force F_d (world NED) [N].
+
+    The desired body z axis (thrust along body -z) is ``-F_d / |F_d|``, tilted at most
+    ``max_tilt`` [rad] (inf: no limit); roll and pitch are the 3-2-1 angles that put it
+    there for the reference yaw exactly. ``(r13, r23, r33) = R e3`` is the current body z
+    axis, used when ``projected`` is true (T = -F_d . R e3); otherwise T = |F_d|, or, when
+    the tilt limit clamps, the part of F_d along the limited axis. T is clipped at 0. A zero
+    F_d, and a straight-down F_d under a tilt limit, give a level attitude.
+    """
+    fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if fn < 1e-12:
+        return 0.0, 0.0, 0.0
+    bx, by, bz = -fx / fn, -fy / fn, -fz / fn
+    clamped = False
+    if max_tilt < math.pi:
+        h = math.sqrt(bx * bx + by * by)
+        if math.atan2(h, bz) > max_tilt:
+            clamped = True
+            if h > 1e-12:
+                st = math.sin(max_tilt)
+                bx, by, bz = st * bx / h, st * by / h, math.cos(max_tilt)
+            else:  # F_d straight down: no direction to lean in, stay level
+                bx, by, bz = 0.0, 0.0, 1.0
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    vx = cy * bx + sy * by
+    vy = -sy * bx + cy * by
+    pitch_d = math.atan2(vx, bz)
+    roll_d = math.atan2(-vy, math.sqrt(vx * vx + bz * bz))
+    if projected:
+        thrust = -(fx * r13 + fy * r23 + fz * r33)
+    elif clamped:
+        thrust = -(fx * bx + fy * by + fz * bz)  # the part of F_d along the limited axis
+    else:
+        thrust = fn
+    if thrust < 0.0:
+        thrust = 0.0
+    return thrust, roll_d, pitch_d

@@ -1,0 +1,183 @@
+"""CT-RCAC hyperparameters of the six loops, and the controller options they were tuned with.
+
+A hyperparameter file (TOML) gives, for each loop, G_f(s) as numerator/denominator
+coefficients, R_z, and either ``r_theta`` (R_theta, scalar or three diagonal entries) or the
+paper's ``p0`` column. How ``p0`` is read is stated once per file in ``p0_reading``:
+
+- ``"r_theta"``: R_theta = p0 (this project's reading of the paper's table; see the docs);
+- ``"covariance"``: P(0) = p0 I, so R_theta = 1 / p0 (the literal reading; with the paper's
+  numbers it diverges in the first 0.05 s, see docs/method-notes.md).
+
+The ``[controller]`` table holds :class:`~rcac_companion.controller.ControllerOptions`.
+
+Presets shipped with the package: ``default`` (meets the learning thresholds), ``paper``
+(the paper's table, p0 read as R_theta) and ``paper-literal`` (p0 read as P(0)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from rcac_companion.config_fields import REQUIRED, Fields, read_toml
+from rcac_companion.controller import LOOPS, ControllerOptions, ThrustMode
+from rcac_companion.errors import HyperparameterError
+from rcac_companion.rcac import realize_filter
+
+PRESETS = ("default", "paper", "paper-literal")
+P0_READINGS = ("r_theta", "covariance")
+
+
+@dataclass(frozen=True)
+class LoopHyperparameters:
+    """CT-RCAC settings of one loop.
+
+    Attributes:
+        gf_num, gf_den: G_f(s) coefficients, highest power of s first.
+        r_z: R_z (> 0).
+        r_theta: diagonal of R_theta for [k_p1, k_p2, k_i] (> 0).
+    """
+
+    gf_num: tuple[float, ...]
+    gf_den: tuple[float, ...]
+    r_z: float
+    r_theta: tuple[float, float, float]
+
+    def as_dict(self) -> dict:
+        return {
+            "gf_num": list(self.gf_num),
+            "gf_den": list(self.gf_den),
+            "r_z": self.r_z,
+            "r_theta": list(self.r_theta),
+        }
+
+
+@dataclass(frozen=True)
+class Hyperparameters:
+    """Hyperparameters of all six loops plus the law's options.
+
+    Attributes:
+        name: preset name or file stem.
+        source: preset name or file path.
+        description: free text.
+        p0_reading: how the file's ``p0`` entries were read (see module docstring).
+        loops: per-loop settings keyed by loop name (x, y, z, roll, pitch, yaw).
+        controller: options of the P-PI law.
+    """
+
+    name: str
+    source: str
+    description: str
+    p0_reading: str
+    loops: dict[str, LoopHyperparameters]
+    controller: ControllerOptions
+
+    def as_dict(self) -> dict:
+        """Plain data, with R_theta resolved, for a gains file's provenance."""
+        return {
+            "name": self.name,
+            "source": self.source,
+            "description": self.description,
+            "p0_reading": self.p0_reading,
+            "loops": {k: v.as_dict() for k, v in self.loops.items()},
+            "controller": self.controller.as_dict(),
+        }
+
+
+def _read_loop(f: Fields, p0_reading: str) -> LoopHyperparameters:
+    num = f.numbers("gf_num", REQUIRED)
+    den = f.numbers("gf_den", REQUIRED)
+    try:
+        realize_filter(num, den)
+    except ValueError as exc:
+        raise f.error(f"{f.where}: {exc}") from None
+    r_z = f.number("r_z", REQUIRED, positive=True)
+    raw_rt, raw_p0 = f.raw("r_theta"), f.raw("p0")
+    if (raw_rt is None) == (raw_p0 is None):
+        raise f.error(f"{f.where}: give exactly one of r_theta and p0")
+    key = "r_theta" if raw_rt is not None else "p0"
+    value = f.table[key]
+    if isinstance(value, list):
+        values = f.numbers(key, length=3, positive=True)
+    else:
+        values = [f.number(key, positive=True)] * 3
+    if key == "p0" and p0_reading == "covariance":
+        values = [1.0 / v for v in values]
+    f.finish()
+    return LoopHyperparameters(tuple(num), tuple(den), r_z, tuple(values))
+
+
+def _read_controller(f: Fields | None) -> ControllerOptions:
+    if f is None:
+        return ControllerOptions()
+    kwargs = dict(
+        gravity_feedforward=f.boolean("gravity_feedforward", True),
+        velocity_feedforward=f.boolean("velocity_feedforward", False),
+        thrust_mode=ThrustMode(f.string("thrust_mode", "magnitude",
+                                        choices=tuple(m.value for m in ThrustMode))),
+        max_thrust_n=f.number("max_thrust_n"),
+        max_tilt_deg=f.number("max_tilt_deg"),
+        max_torque_nm=f.numbers("max_torque_nm", length=3),
+    )
+    f.finish()
+    if kwargs["max_torque_nm"] is not None:
+        kwargs["max_torque_nm"] = tuple(kwargs["max_torque_nm"])
+    try:
+        return ControllerOptions(**kwargs)
+    except ValueError as exc:
+        raise f.error(f"{f.where}: {exc}") from None
+
+
+def preset_path(name: str) -> Path:
+    """Path of a packaged preset."""
+    return Path(str(resources.files("rcac_companion") / "presets" / f"{name}.toml"))
+
+
+def load_hyperparameters(name_or_path: str) -> Hyperparameters:
+    """Load a preset by name (``default``, ``paper``, ``paper-literal``) or a TOML file."""
+    if name_or_path in PRESETS:
+        path, source = preset_path(name_or_path), name_or_path
+    else:
+        path = Path(name_or_path)
+        if path.suffix != ".toml" and not path.exists():
+            raise HyperparameterError(
+                f"unknown hyperparameters {name_or_path!r}: give one of {', '.join(PRESETS)} "
+                "or the path of a .toml file"
+            )
+        source = str(path)
+    top = Fields(read_toml(path, HyperparameterError), str(path), HyperparameterError)
+    name = top.string("name", path.stem)
+    description = top.string("description", "")
+    p0_reading = top.string("p0_reading", "r_theta", choices=P0_READINGS)
+    loops_f = top.table_of("loops", REQUIRED)
+    controller = _read_controller(top.table_of("controller"))
+    top.finish()
+    loops = {}
+    for loop in LOOPS:
+        loops[loop] = _read_loop(loops_f.table_of(loop, REQUIRED), p0_reading)
+    loops_f.finish()
+    return Hyperparameters(name, source, description, p0_reading, loops, controller)
+
+
+def filter_arrays(hp: Hyperparameters) -> tuple[np.ndarray, ...]:
+    """Stacked filter realizations and weights for the compiled closed loop.
+
+    Returns ``(fa, fb, fc, orders, r_z, r_theta)`` with shapes (6, nf, nf), (6, nf), (6, nf),
+    (6,), (6,), (6, 3), zero-padded to the largest filter order nf.
+    """
+    reals = [realize_filter(hp.loops[k].gf_num, hp.loops[k].gf_den) for k in LOOPS]
+    nf = max(r.order for r in reals)
+    fa = np.zeros((6, nf, nf))
+    fb = np.zeros((6, nf))
+    fc = np.zeros((6, nf))
+    for i, r in enumerate(reals):
+        fa[i, :r.order, :r.order] = r.a
+        fb[i, :r.order] = r.b
+        fc[i, :r.order] = r.c
+    orders = np.array([r.order for r in reals], dtype=np.int64)
+    r_z = np.array([hp.loops[k].r_z for k in LOOPS])
+    r_theta = np.array([hp.loops[k].r_theta for k in LOOPS])
+    return fa, fb, fc, orders, r_z, r_theta

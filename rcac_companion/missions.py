@@ -1,0 +1,188 @@
+"""Mission files and the reference trajectories r(t), r'(t), yaw(t) they define.
+
+A mission file (TOML) speaks in the ``local_ned`` frame: metres north, east and down from the
+point where the mission starts (in flight, the vehicle hovering at ``start_altitude_m`` above
+home; in learning, the model's initial position). Down is positive, so a climb is a negative z.
+
+    name = "helix"
+    frame = "local_ned"
+    yaw_rad = 0.0              # reference yaw [rad], held constant
+    start_altitude_m = 2.0     # flight only: take-off height above home before the mission [m]
+    duration_s = 100.0         # default length of a run [s]
+
+    [trajectory]
+    kind = "helix"             # or "waypoints"
+    ...
+
+Trajectory kinds:
+
+- ``waypoints``: ``points_m = [[n, e, d], ...]`` and ``times_s = [t0, t1, ...]``
+  (non-decreasing, default all at 0: the last one wins). The reference is a step to each
+  point at its time (the origin before the first); no velocity command, as in the paper.
+- ``helix``: ``center_m``, ``radius_m``, ``omega_rad_s``, ``climb_m_s`` (altitude rate, up
+  positive) and ``phase_rad``:
+  ``r = center + (R cos(w t + phase), R sin(w t + phase), -climb t)``.
+
+The built-in missions ``waypoint`` and ``helix`` live in the project's ``missions/`` folder.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from rcac_companion.config_fields import REQUIRED, Fields, read_toml
+from rcac_companion.errors import MissionError
+
+FRAMES = ("local_ned",)
+
+
+class TrajectoryKind(IntEnum):
+    """Reference trajectory families (the integer is what the compiled loops see)."""
+
+    WAYPOINTS = 0
+    HELIX = 1
+
+
+@njit(cache=True)
+def reference(kind, params, t):
+    """Reference at time t [s]: ``(n, e, d, vn, ve, vd)`` in local NED [m, m/s].
+
+    ``params`` is :attr:`Mission.params` for ``kind``.
+    """
+    if kind == 0:
+        count = int(params[0])
+        rn = re = rd = 0.0
+        for i in range(count):
+            base = 1 + 4 * i
+            if t >= params[base]:
+                rn, re, rd = params[base + 1], params[base + 2], params[base + 3]
+        return rn, re, rd, 0.0, 0.0, 0.0
+    cn, ce, cd, radius, omega, climb, phase = (
+        params[0], params[1], params[2], params[3], params[4], params[5], params[6]
+    )
+    a = omega * t + phase
+    ca, sa = math.cos(a), math.sin(a)
+    return (
+        cn + radius * ca, ce + radius * sa, cd - climb * t,
+        -radius * omega * sa, radius * omega * ca, -climb,
+    )
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission.
+
+    Attributes:
+        name: mission name.
+        source: the file it came from.
+        kind: trajectory family.
+        params: trajectory parameters as the compiled loops take them.
+        yaw_rad: reference yaw [rad].
+        start_altitude_m: flight take-off height above home [m].
+        duration_s: default run length [s].
+        frame: always ``local_ned``.
+    """
+
+    name: str
+    source: str
+    kind: TrajectoryKind
+    params: np.ndarray
+    yaw_rad: float
+    start_altitude_m: float
+    duration_s: float
+    frame: str = "local_ned"
+
+    def reference(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        """Position [m] and velocity [m/s] references (local NED), each of shape (len(t), 3)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        out = np.array([reference(int(self.kind), self.params, float(ti)) for ti in t])
+        return out[:, :3], out[:, 3:]
+
+    def as_dict(self) -> dict:
+        """Plain data for a gains file's provenance."""
+        return {
+            "name": self.name,
+            "source": self.source,
+            "kind": self.kind.name.lower(),
+            "params": self.params.tolist(),
+            "yaw_rad": self.yaw_rad,
+            "start_altitude_m": self.start_altitude_m,
+            "duration_s": self.duration_s,
+            "frame": self.frame,
+        }
+
+
+BUILTIN_MISSIONS = ("waypoint", "helix")
+
+
+def builtin_mission_path(name: str) -> Path:
+    """Where the built-in mission ``name`` lives: the checkout's ``missions/`` folder, or the
+    copy packaged into the wheel."""
+    checkout = Path(__file__).resolve().parent.parent / "missions" / f"{name}.toml"
+    if checkout.is_file():
+        return checkout
+    return Path(str(resources.files("rcac_companion") / "builtin_missions" / f"{name}.toml"))
+
+
+def resolve_mission(name_or_path: str) -> Path:
+    """A built-in mission name or a path to a mission file."""
+    if name_or_path in BUILTIN_MISSIONS:
+        return builtin_mission_path(name_or_path)
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists() or "/" in name_or_path:
+        return path
+    raise MissionError(
+        f"unknown mission {name_or_path!r}: give one of {', '.join(BUILTIN_MISSIONS)} "
+        "or the path of a mission .toml file"
+    )
+
+
+def load_mission(name_or_path: str) -> Mission:
+    """Load and validate a mission by built-in name or path; raises :class:`MissionError`."""
+    path = resolve_mission(name_or_path)
+    top = Fields(read_toml(path, MissionError), str(path), MissionError)
+    name = top.string("name", path.stem)
+    top.string("frame", "local_ned", choices=FRAMES)
+    yaw = top.number("yaw_rad", 0.0)
+    start_alt = top.number("start_altitude_m", 2.0, positive=True)
+    duration = top.number("duration_s", 100.0, positive=True)
+    top.string("description", "")
+    traj = top.table_of("trajectory", REQUIRED)
+    top.finish()
+    kind_name = traj.string("kind", REQUIRED, choices=("waypoints", "helix"))
+    if kind_name == "waypoints":
+        kind = TrajectoryKind.WAYPOINTS
+        points = traj.raw("points_m", REQUIRED)
+        if not isinstance(points, list) or not points:
+            raise traj.fail("points_m", "expected a non-empty list of [n, e, d] points")
+        rows = []
+        for i, p in enumerate(points):
+            rows.append(Fields({"p": p}, f"{traj.where} points_m[{i}]", MissionError)
+                        .numbers("p", length=3))
+        times = traj.numbers("times_s", [0.0] * len(rows), length=len(rows))
+        if any(b < a for a, b in zip(times, times[1:])) or times[0] < 0.0:
+            raise traj.fail("times_s", f"must be non-negative and non-decreasing, found {times}")
+        params = [float(len(rows))]
+        for t, p in zip(times, rows):
+            params += [t, *p]
+    else:
+        kind = TrajectoryKind.HELIX
+        params = [
+            *traj.numbers("center_m", [0.0, 0.0, 0.0], length=3),
+            traj.number("radius_m", REQUIRED, minimum=0.0),
+            traj.number("omega_rad_s", REQUIRED),
+            traj.number("climb_m_s", 0.0),
+            traj.number("phase_rad", 0.0),
+        ]
+    traj.finish()
+    return Mission(
+        name=name, source=str(path), kind=kind, params=np.array(params, dtype=np.float64),
+        yaw_rad=yaw, start_altitude_m=start_alt, duration_s=duration,
+    )
