@@ -1,0 +1,726 @@
+"""The learning closed loop: ideal 12-dof model + cascaded P-PI + six CT-RCAC loops.
+
+One run starts from rest at the origin with all 18 gains at zero (theta* = 0 while no data
+has been seen) and integrates the whole loop as one ODE: the gains are the algebraic
+minimizer theta* = -A^-1 beta of each loop's retrospective cost, computed from the state at
+every evaluation (see :mod:`rcac_companion.rcac`). With ``adapt=False`` the same loop flies
+fixed gains and the CT-RCAC blocks are frozen.
+
+State vector (float64):
+
+    [0:13]    rigid body (layout in :mod:`sim.rigid_body`)
+    [13:19]   int(e_v) of the loops x, y, z, roll, pitch, yaw
+    [19:]     six CT-RCAC blocks (layout in :mod:`rcac_companion.rcac`), in loop order
+
+The fast path is a compiled (numba) right-hand side under a compiled adaptive Dormand-Prince
+5(4) integrator (or, on request, fixed-step classic RK4); the reference path hands the same
+right-hand side to ``scipy.integrate.solve_ivp``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC
+
+import numpy as np
+from numba import njit
+
+from rcac_companion.controller import (
+    LOOPS,
+    OPT_GRAVITY_FF,
+    OPT_MAX_THRUST,
+    OPT_MAX_TILT,
+    OPT_MAX_TORQUE,
+    OPT_PROJECTED,
+    OPT_VELOCITY_FF,
+    force_to_attitude,
+    ppi_loop,
+)
+from rcac_companion.errors import DivergedError
+from rcac_companion.hyperparameters import Hyperparameters, filter_arrays
+from rcac_companion.missions import Mission, reference
+from rcac_companion.rcac import block_size, rcac_derivative, rcac_gains
+from sim.rigid_body import STATE_SIZE as BODY_SIZE
+from sim.rigid_body import normalize_quaternion, rigid_body_derivative
+from sim.rotations import euler321_rates, quat_to_rotation, rotation_to_euler321, wrap_pi
+from sim.vehicles import VehicleProfile
+
+N_GAINS = 3
+INTEG = BODY_SIZE
+RCAC_START = INTEG + 6
+
+# Layout of the per-evaluation output vector (what is recorded and plotted).
+OUT_THETA = 0        # 18: [k_p1, k_p2, k_i] per loop
+OUT_PHI = 18         # 18: [e, e_v, int e_v] per loop
+OUT_FILT = 36        # 24: [Phi_f (3), u_f] per loop
+OUT_Z = 60           # 6: z = y - r per loop (rad for the inner loops)
+OUT_U = 66           # 6: u = Phi theta per loop (N for outer, N m for inner), before limits
+OUT_THRUST = 72      # 1: thrust applied [N]
+OUT_TORQUE = 73      # 3: torque applied [N m], body FRD
+OUT_EULER = 76       # 3: roll, pitch, yaw [rad]
+OUT_EULER_REF = 79   # 3: desired roll, pitch, reference yaw [rad]
+OUT_REF = 82         # 3: position reference, NED [m]
+OUT_REF_RATE = 85    # 3: velocity reference, NED [m/s]
+OUT_FORCE = 88       # 3: desired force F_d incl. gravity feed-forward, NED [N]
+OUT_SIZE = 91
+HIST_T, HIST_X, HIST_OUT = 0, 1, 1 + BODY_SIZE
+HIST_SIZE = 1 + BODY_SIZE + OUT_SIZE
+STAGE_SIZE = 30      # per loop: Phi_f (3), u_f, z
+
+STATUS_OK, STATUS_NONFINITE, STATUS_OUT_OF_BOUNDS = 0, 1, 2
+POSITION_BOUND_M = 1.0e4
+RATE_BOUND_RAD_S = 1.0e4
+
+
+@njit(cache=True)
+def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
+                    r_z, r_theta, adapt, fixed_theta, work):
+    """Derivative of the closed-loop state ``x`` at time ``t`` [s] into ``dx``; the signals of
+    this evaluation go to ``out`` (layout OUT_*). ``plant = [m, Jxx, Jyy, Jzz, g]``."""
+    for i in range(6):
+        if adapt:
+            rcac_gains(x, offs[i], N_GAINS, nf[i], r_theta[i], out, OUT_THETA + 3 * i, work)
+        else:
+            for j in range(3):
+                out[OUT_THETA + 3 * i + j] = fixed_theta[i, j]
+    rn, re, rd, vn, ve, vd = reference(kind, traj, t)
+    ref = (rn, re, rd)
+    ref_rate = (vn, ve, vd)
+    mass, jxx, jyy, jzz, g = plant[0], plant[1], plant[2], plant[3], plant[4]
+    rot = quat_to_rotation(x[6], x[7], x[8], x[9])
+    roll, pitch, yaw = rotation_to_euler321(rot[0], rot[3], rot[6], rot[7], rot[8])
+    rates = euler321_rates(roll, pitch, x[10], x[11], x[12])
+    use_vff = opts[OPT_VELOCITY_FF] > 0.5
+    for i in range(3):
+        o = OUT_THETA + 3 * i
+        e = ref[i] - x[i]
+        ff = ref_rate[i] if use_vff else 0.0
+        u, e_v = ppi_loop(out[o], out[o + 1], out[o + 2], e, x[3 + i], x[INTEG + i], ff)
+        out[OUT_PHI + 3 * i] = e
+        out[OUT_PHI + 3 * i + 1] = e_v
+        out[OUT_PHI + 3 * i + 2] = x[INTEG + i]
+        out[OUT_Z + i] = -e
+        out[OUT_U + i] = u
+        out[OUT_REF + i] = ref[i]
+        out[OUT_REF_RATE + i] = ref_rate[i]
+        dx[INTEG + i] = e_v
+    fx = out[OUT_U]
+    fy = out[OUT_U + 1]
+    fz = out[OUT_U + 2] - mass * g * opts[OPT_GRAVITY_FF]
+    thrust, roll_d, pitch_d = force_to_attitude(
+        fx, fy, fz, yaw_ref, rot[2], rot[5], rot[8], opts[OPT_PROJECTED] > 0.5, opts[OPT_MAX_TILT]
+    )
+    thrust = min(thrust, opts[OPT_MAX_THRUST])
+    angles = (roll, pitch, yaw)
+    wanted = (roll_d, pitch_d, yaw_ref)
+    for i in range(3):
+        o = OUT_THETA + 9 + 3 * i
+        e = wrap_pi(wanted[i] - angles[i])
+        u, e_v = ppi_loop(out[o], out[o + 1], out[o + 2], e, rates[i], x[INTEG + 3 + i], 0.0)
+        out[OUT_PHI + 9 + 3 * i] = e
+        out[OUT_PHI + 9 + 3 * i + 1] = e_v
+        out[OUT_PHI + 9 + 3 * i + 2] = x[INTEG + 3 + i]
+        out[OUT_Z + 3 + i] = -e
+        out[OUT_U + 3 + i] = u
+        out[OUT_EULER + i] = angles[i]
+        out[OUT_EULER_REF + i] = wanted[i]
+        dx[INTEG + 3 + i] = e_v
+        lim = opts[OPT_MAX_TORQUE + i]
+        out[OUT_TORQUE + i] = max(-lim, min(lim, u))
+    out[OUT_THRUST] = thrust
+    out[OUT_FORCE] = fx
+    out[OUT_FORCE + 1] = fy
+    out[OUT_FORCE + 2] = fz
+    torque = (out[OUT_TORQUE], out[OUT_TORQUE + 1], out[OUT_TORQUE + 2])
+    for i in range(6):
+        if adapt:
+            rcac_derivative(x, offs[i], N_GAINS, nf[i], fa[i], fb[i], fc[i], r_z[i],
+                            out[OUT_Z + i], out, OUT_PHI + 3 * i, out[OUT_U + i], dx,
+                            out, OUT_FILT + 4 * i)
+        else:
+            for j in range(offs[i], offs[i] + block_size(N_GAINS, nf[i])):
+                dx[j] = 0.0
+            for j in range(4):
+                out[OUT_FILT + 4 * i + j] = 0.0
+    rigid_body_derivative(x, 0, thrust, torque[0], torque[1], torque[2], mass, jxx, jyy, jzz,
+                          g, dx)
+
+
+@njit(cache=True)
+def _check(x):
+    for i in range(x.size):
+        if not math.isfinite(x[i]):
+            return STATUS_NONFINITE
+    for i in range(3):
+        if abs(x[i]) > POSITION_BOUND_M or abs(x[10 + i]) > RATE_BOUND_RAD_S:
+            return STATUS_OUT_OF_BOUNDS
+    return STATUS_OK
+
+
+@njit(cache=True)
+def _record_stage(stages, k, s, out):
+    for i in range(6):
+        for j in range(4):
+            stages[k, s, 5 * i + j] = out[OUT_FILT + 4 * i + j]
+        stages[k, s, 5 * i + 4] = out[OUT_Z + i]
+
+
+@njit(cache=True)
+def rk4_integrate(x, h, k0, nsteps, record_every, hist, row0, stages,
+                  plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs, r_z, r_theta,
+                  adapt, fixed_theta):
+    """Advance ``x`` in place by ``nsteps`` classic RK4 steps of ``h`` [s], from step ``k0``
+    (t = k0 h). Every ``record_every``-th step's start is written to ``hist`` from row
+    ``row0`` ([t, body state, outputs]); if ``stages`` has rows, the filtered regressors of
+    every stage are written there (row = global step). Returns ``(status, steps_done, row)``."""
+    n = x.size
+    k1, k2, k3, k4, xt = (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n))
+    out = np.empty(OUT_SIZE)
+    work = np.empty(N_GAINS * N_GAINS)
+    keep_stages = stages.shape[0] > 0
+    row = row0
+    for k in range(nsteps):
+        step = k0 + k
+        t = step * h
+        closed_loop_rhs(t, x, k1, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
+                        r_z, r_theta, adapt, fixed_theta, work)
+        if step % record_every == 0 and row < hist.shape[0]:
+            hist[row, HIST_T] = t
+            for j in range(BODY_SIZE):
+                hist[row, HIST_X + j] = x[j]
+            for j in range(OUT_SIZE):
+                hist[row, HIST_OUT + j] = out[j]
+            row += 1
+        if keep_stages:
+            _record_stage(stages, step, 0, out)
+        for j in range(n):
+            xt[j] = x[j] + 0.5 * h * k1[j]
+        closed_loop_rhs(t + 0.5 * h, xt, k2, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
+                        nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+        if keep_stages:
+            _record_stage(stages, step, 1, out)
+        for j in range(n):
+            xt[j] = x[j] + 0.5 * h * k2[j]
+        closed_loop_rhs(t + 0.5 * h, xt, k3, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
+                        nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+        if keep_stages:
+            _record_stage(stages, step, 2, out)
+        for j in range(n):
+            xt[j] = x[j] + h * k3[j]
+        closed_loop_rhs(t + h, xt, k4, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf,
+                        offs, r_z, r_theta, adapt, fixed_theta, work)
+        if keep_stages:
+            _record_stage(stages, step, 3, out)
+        for j in range(n):
+            x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        normalize_quaternion(x, 0)
+        status = _check(x)
+        if status != STATUS_OK:
+            return status, k + 1, row
+    return STATUS_OK, nsteps, row
+
+
+# Dormand-Prince 5(4) tableau (Dormand & Prince 1980; as scipy's RK45).
+DP_C2, DP_C3, DP_C4, DP_C5 = 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0
+DP_A21 = 1.0 / 5.0
+DP_A31, DP_A32 = 3.0 / 40.0, 9.0 / 40.0
+DP_A41, DP_A42, DP_A43 = 44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0
+DP_A51, DP_A52, DP_A53, DP_A54 = 19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, \
+    -212.0 / 729.0
+DP_A61, DP_A62, DP_A63, DP_A64, DP_A65 = 9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, \
+    49.0 / 176.0, -5103.0 / 18656.0
+DP_B1, DP_B3, DP_B4, DP_B5, DP_B6 = 35.0 / 384.0, 500.0 / 1113.0, 125.0 / 192.0, \
+    -2187.0 / 6784.0, 11.0 / 84.0
+DP_E1, DP_E3, DP_E4, DP_E5, DP_E6, DP_E7 = -71.0 / 57600.0, 71.0 / 16695.0, -71.0 / 1920.0, \
+    17253.0 / 339200.0, -22.0 / 525.0, 1.0 / 40.0
+DP_WEIGHTS = np.array([DP_B1, 0.0, DP_B3, DP_B4, DP_B5, DP_B6])
+"""Quadrature weights (times h) of the six stages whose signals are recorded."""
+
+STATUS_BUFFER_FULL, STATUS_STEP_COLLAPSED = 3, 4
+MIN_STEP_S = 1e-10
+
+
+@njit(cache=True)
+def _record_row(hist, row, t, x, out):
+    hist[row, HIST_T] = t
+    for j in range(BODY_SIZE):
+        hist[row, HIST_X + j] = x[j]
+    for j in range(OUT_SIZE):
+        hist[row, HIST_OUT + j] = out[j]
+
+
+@njit(cache=True)
+def dopri5_integrate(x, t, t_end, h, rtol, atol, h_max, hist, row0, stages, stage_h, srow0,
+                     plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs, r_z, r_theta,
+                     adapt, fixed_theta):
+    """Advance ``x`` in place from ``t`` to ``t_end`` [s] with adaptive Dormand-Prince 5(4)
+    (local extrapolation, error norm as scipy's RK45: RMS of err / (atol + rtol |x|)).
+
+    ``h`` is the first step to try. The signals at the start (if ``row0 == 0``) and after
+    every accepted step go to ``hist`` rows; if ``stages`` has rows, the recorded signals of
+    the six weighted stages of every accepted step go there, with the step in ``stage_h``.
+    Returns ``(status, t, h_next, row, srow, evaluations)``; on ``STATUS_BUFFER_FULL`` the
+    caller grows the buffers and calls again from the returned ``t`` and ``h``."""
+    n = x.size
+    k1, k2, k3, k4, k5, k6, k7 = (np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+                                  np.empty(n), np.empty(n), np.empty(n))
+    xt, xn = np.empty(n), np.empty(n)
+    out = np.empty(OUT_SIZE)
+    out1 = np.empty(OUT_SIZE)
+    work = np.empty(N_GAINS * N_GAINS)
+    keep_stages = stages.shape[0] > 0
+    row, srow, evals = row0, srow0, 0
+    closed_loop_rhs(t, x, k1, out1, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
+                    r_z, r_theta, adapt, fixed_theta, work)
+    evals += 1
+    if row == 0:
+        _record_row(hist, row, t, x, out1)
+        row += 1
+    while t < t_end:
+        if row >= hist.shape[0] or (keep_stages and srow >= stages.shape[0]):
+            return STATUS_BUFFER_FULL, t, h, row, srow, evals
+        h = min(h, h_max)
+        if h < MIN_STEP_S:
+            return STATUS_STEP_COLLAPSED, t, h, row, srow, evals
+        h_try = h
+        lands = t + h >= t_end - 1e-9 * max(1.0, t_end)  # no round-off sliver left over
+        if lands:
+            h = t_end - t
+        if keep_stages:
+            _record_stage(stages, srow, 0, out1)
+        for j in range(n):
+            xt[j] = x[j] + h * DP_A21 * k1[j]
+        closed_loop_rhs(t + DP_C2 * h, xt, k2, out, plant, opts, kind, traj, yaw_ref, fa, fb,
+                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+        if keep_stages:
+            _record_stage(stages, srow, 1, out)
+        for j in range(n):
+            xt[j] = x[j] + h * (DP_A31 * k1[j] + DP_A32 * k2[j])
+        closed_loop_rhs(t + DP_C3 * h, xt, k3, out, plant, opts, kind, traj, yaw_ref, fa, fb,
+                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+        if keep_stages:
+            _record_stage(stages, srow, 2, out)
+        for j in range(n):
+            xt[j] = x[j] + h * (DP_A41 * k1[j] + DP_A42 * k2[j] + DP_A43 * k3[j])
+        closed_loop_rhs(t + DP_C4 * h, xt, k4, out, plant, opts, kind, traj, yaw_ref, fa, fb,
+                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+        if keep_stages:
+            _record_stage(stages, srow, 3, out)
+        for j in range(n):
+            xt[j] = x[j] + h * (DP_A51 * k1[j] + DP_A52 * k2[j] + DP_A53 * k3[j]
+                                + DP_A54 * k4[j])
+        closed_loop_rhs(t + DP_C5 * h, xt, k5, out, plant, opts, kind, traj, yaw_ref, fa, fb,
+                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+        if keep_stages:
+            _record_stage(stages, srow, 4, out)
+        for j in range(n):
+            xt[j] = x[j] + h * (DP_A61 * k1[j] + DP_A62 * k2[j] + DP_A63 * k3[j]
+                                + DP_A64 * k4[j] + DP_A65 * k5[j])
+        closed_loop_rhs(t + h, xt, k6, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf,
+                        offs, r_z, r_theta, adapt, fixed_theta, work)
+        if keep_stages:
+            _record_stage(stages, srow, 5, out)
+        for j in range(n):
+            xn[j] = x[j] + h * (DP_B1 * k1[j] + DP_B3 * k3[j] + DP_B4 * k4[j] + DP_B5 * k5[j]
+                                + DP_B6 * k6[j])
+        closed_loop_rhs(t + h, xn, k7, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf,
+                        offs, r_z, r_theta, adapt, fixed_theta, work)
+        evals += 6
+        acc = 0.0
+        for j in range(n):
+            e = h * (DP_E1 * k1[j] + DP_E3 * k3[j] + DP_E4 * k4[j] + DP_E5 * k5[j]
+                     + DP_E6 * k6[j] + DP_E7 * k7[j])
+            scale = atol + rtol * max(abs(x[j]), abs(xn[j]))
+            acc += (e / scale) ** 2
+        err = math.sqrt(acc / n)
+        if not math.isfinite(err):
+            err = 1e10
+        if err <= 1.0:
+            t = t_end if lands else t + h
+            for j in range(n):
+                x[j] = xn[j]
+                k1[j] = k7[j]
+            normalize_quaternion(x, 0)
+            for j in range(OUT_SIZE):
+                out1[j] = out[j]
+            _record_row(hist, row, t, x, out1)
+            row += 1
+            if keep_stages:
+                stage_h[srow] = h
+                srow += 1
+            status = _check(x)
+            if status != STATUS_OK:
+                return status, t, h, row, srow, evals
+            factor = 10.0 if err == 0.0 else min(10.0, 0.9 * err ** -0.2)
+            if lands:  # a short landing step must not shrink the next chunk's first step
+                h = max(h, h_try)
+        else:
+            factor = max(0.2, 0.9 * err ** -0.2)
+        h *= factor
+    return STATUS_OK, t, h, row, srow, evals
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """Everything the compiled right-hand side needs, built from plain settings.
+
+    Args:
+        mission: the reference trajectory.
+        hyperparameters: CT-RCAC settings and controller options.
+        vehicle: rigid-body numbers.
+        fixed_gains: (6, 3) gains to fly with adaptation off; None to learn from zero.
+    """
+
+    mission: Mission
+    hyperparameters: Hyperparameters
+    vehicle: VehicleProfile
+    fixed_gains: np.ndarray | None = None
+
+    @property
+    def adapt(self) -> bool:
+        return self.fixed_gains is None
+
+    def args(self) -> tuple:
+        """Arguments after ``(t, x, dx, out)`` of :func:`closed_loop_rhs`, minus ``work``."""
+        fa, fb, fc, orders, r_z, r_theta = filter_arrays(self.hyperparameters)
+        offs = np.empty(6, dtype=np.int64)
+        o = RCAC_START
+        for i in range(6):
+            offs[i] = o
+            o += block_size(N_GAINS, int(orders[i]))
+        v = self.vehicle
+        plant = np.array([v.mass_kg, *v.inertia_kg_m2, v.gravity_m_s2])
+        fixed = np.zeros((6, 3)) if self.fixed_gains is None else np.asarray(
+            self.fixed_gains, dtype=np.float64).reshape(6, 3)
+        return (plant, self.hyperparameters.controller.as_array(), int(self.mission.kind),
+                self.mission.params, float(self.mission.yaw_rad), fa, fb, fc, orders, offs,
+                r_z, r_theta, self.adapt, fixed)
+
+    def state_size(self) -> int:
+        args = self.args()
+        return int(args[9][-1] + block_size(N_GAINS, int(args[8][-1])))
+
+    def initial_state(self) -> np.ndarray:
+        """At rest at the origin, level, integrators and CT-RCAC data empty."""
+        x = np.zeros(self.state_size())
+        x[6] = 1.0
+        return x
+
+    def rhs(self) -> Callable[[float, np.ndarray], np.ndarray]:
+        """A Python ``f(t, x) -> dx/dt`` of the same compiled law, for scipy integrators."""
+        args = self.args()
+        out = np.empty(OUT_SIZE)
+        work = np.empty(N_GAINS * N_GAINS)
+
+        def f(t: float, x: np.ndarray) -> np.ndarray:
+            dx = np.empty_like(x)
+            closed_loop_rhs(t, x, dx, out, *args, work)
+            return dx
+
+        return f
+
+    def outputs(self, t: float, x: np.ndarray) -> np.ndarray:
+        """The output vector (layout OUT_*) at one state."""
+        dx = np.empty_like(x)
+        out = np.empty(OUT_SIZE)
+        closed_loop_rhs(float(t), x, dx, out, *self.args(), np.empty(N_GAINS * N_GAINS))
+        return out
+
+
+@dataclass
+class Run:
+    """A simulated run and its recorded signals (sampled every ``record_step_s``).
+
+    Attributes:
+        loop: the closed loop that was run.
+        t: sample times [s], shape (N,).
+        state: rigid-body state at each sample, shape (N, 13).
+        outputs: output vector at each sample, shape (N, OUT_SIZE).
+        final_state: the full closed-loop state at the end.
+        gains: (6, 3) gains at the end, rows in LOOPS order, columns [k_p1, k_p2, k_i].
+        status: ``"ok"`` or ``"diverged"``.
+        message: why it diverged ('' if it did not).
+        step_s: the integrator step [s] (``dopri5``: the median accepted step).
+        integrator: ``dopri5`` or ``rk4``.
+        stages: recorded signals of every weighted integrator stage, (steps, stages, 30):
+            per loop Phi_f (3), u_f, z; if asked for.
+        stage_weights: (steps, stages) quadrature weights [s] of those stages, such that
+            the integral of any recorded signal over the run is sum(weights * signal).
+    """
+
+    loop: ClosedLoop
+    t: np.ndarray
+    state: np.ndarray
+    outputs: np.ndarray
+    final_state: np.ndarray
+    gains: np.ndarray
+    status: str
+    message: str
+    step_s: float
+    integrator: str = "dopri5"
+    stages: np.ndarray | None = None
+    stage_weights: np.ndarray | None = None
+
+    @property
+    def position(self) -> np.ndarray:
+        """Position, NED [m], (N, 3)."""
+        return self.state[:, 0:3]
+
+    @property
+    def reference(self) -> np.ndarray:
+        """Position reference, NED [m], (N, 3)."""
+        return self.outputs[:, OUT_REF:OUT_REF + 3]
+
+    @property
+    def euler(self) -> np.ndarray:
+        """Roll, pitch, yaw [rad], (N, 3)."""
+        return self.outputs[:, OUT_EULER:OUT_EULER + 3]
+
+    @property
+    def euler_reference(self) -> np.ndarray:
+        """Desired roll, pitch and reference yaw [rad], (N, 3)."""
+        return self.outputs[:, OUT_EULER_REF:OUT_EULER_REF + 3]
+
+    @property
+    def thrust(self) -> np.ndarray:
+        """Thrust applied [N], (N,)."""
+        return self.outputs[:, OUT_THRUST]
+
+    @property
+    def torque(self) -> np.ndarray:
+        """Body torque applied [N m], FRD, (N, 3)."""
+        return self.outputs[:, OUT_TORQUE:OUT_TORQUE + 3]
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Gains over time, (N, 6, 3)."""
+        return self.outputs[:, OUT_THETA:OUT_THETA + 18].reshape(-1, 6, 3)
+
+    def rms_last(self, window_s: float = 20.0) -> dict[str, float]:
+        """RMS tracking error over the last ``window_s`` seconds: x, y, z [m], yaw [rad].
+
+        The mean square is the time integral of the squared error over the window
+        (trapezoid rule on the recorded samples, which need not be uniform) over its length.
+        """
+        sel = self.t >= self.t[-1] - window_s - 1e-9
+        t = self.t[sel]
+        err = self.position[sel] - self.reference[sel]
+        yaw_err = (self.euler[sel, 2] - self.euler_reference[sel, 2] + np.pi) % (2 * np.pi) - np.pi
+        span = t[-1] - t[0]
+
+        def rms(e):
+            return float(np.sqrt(np.trapezoid(e ** 2, t) / span)) if span > 0 else float(abs(e[-1]))
+
+        return {"x": rms(err[:, 0]), "y": rms(err[:, 1]), "z": rms(err[:, 2]), "yaw": rms(yaw_err)}
+
+    def gains_dict(self) -> dict[str, list[float]]:
+        """Gains keyed by loop name."""
+        return {loop: [float(v) for v in self.gains[i]] for i, loop in enumerate(LOOPS)}
+
+
+INTEGRATORS = ("dopri5", "rk4")
+"""``dopri5``: adaptive Dormand-Prince 5(4) (default; fewest evaluations for a given accuracy,
+see docs/learning.md); ``rk4``: classic fixed-step Runge-Kutta."""
+
+
+def simulate(
+    loop: ClosedLoop,
+    duration_s: float,
+    step_s: float = 0.01,
+    *,
+    integrator: str = "dopri5",
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    max_step_s: float = 0.1,
+    record_step_s: float = 0.01,
+    record_stages: bool = False,
+    progress: Callable[[float], None] | None = None,
+    chunks: int = 50,
+) -> Run:
+    """Integrate the closed loop from rest.
+
+    Args:
+        loop: what to run.
+        duration_s: run length [s] (> 0).
+        step_s: ``rk4``: the fixed step [s], rounded so that whole steps fit; ``dopri5``: the
+            first step tried.
+        integrator: ``dopri5`` (adaptive, default) or ``rk4`` (fixed step).
+        rtol, atol: ``dopri5`` local error tolerances (relative, absolute).
+        max_step_s: ``dopri5`` largest step [s]; also the coarsest spacing of the record.
+        record_step_s: ``rk4`` spacing of the record [s] (a multiple of the step);
+            ``dopri5`` records every accepted step.
+        record_stages: keep the filtered regressors of every weighted stage, with the
+            integrator's quadrature weights (for the checks of the minimizer).
+        progress: called with the fraction done after each chunk.
+        chunks: number of pieces the run is cut into for ``progress``.
+
+    A run that produces non-finite numbers, leaves the bounds (1e4 m, 1e4 rad/s) or whose
+    adaptive step collapses stops there with ``status == "diverged"``; :func:`require_ok`
+    turns that into an error.
+    """
+    if not (math.isfinite(duration_s) and duration_s > 0.0):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration_s!r}")
+    if not (math.isfinite(step_s) and 0.0 < step_s <= duration_s):
+        raise ValueError(f"step must be positive and at most the duration, got {step_s!r}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {integrator!r}; choices: {', '.join(INTEGRATORS)}")
+    runner = _run_rk4 if integrator == "rk4" else _run_dopri5
+    x = loop.initial_state()
+    status, t_end, hist, stages, weights, step = runner(
+        loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step_s, record_stages,
+        progress, max(1, chunks))
+    if status == STATUS_OK:
+        gains = hist[-1, HIST_OUT + OUT_THETA:HIST_OUT + OUT_THETA + 18].reshape(6, 3).copy()
+        message = ""
+    else:
+        gains = np.full((6, 3), np.nan)
+        what = {
+            STATUS_NONFINITE: "non-finite state",
+            STATUS_OUT_OF_BOUNDS: f"left the bounds (|position| > {POSITION_BOUND_M:g} m or "
+                                  f"|rate| > {RATE_BOUND_RAD_S:g} rad/s)",
+            STATUS_STEP_COLLAPSED: f"integrator step fell below {MIN_STEP_S:g} s",
+        }[status]
+        message = f"diverged at t = {t_end:.3f} s: {what}"
+    return Run(
+        loop=loop, t=hist[:, HIST_T].copy(), state=hist[:, HIST_X:HIST_OUT].copy(),
+        outputs=hist[:, HIST_OUT:].copy(), final_state=x, gains=gains,
+        status="ok" if status == STATUS_OK else "diverged", message=message, step_s=step,
+        integrator=integrator, stages=stages, stage_weights=weights,
+    )
+
+
+def _run_rk4(loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step_s,
+             record_stages, progress, chunks):
+    nsteps = max(1, int(round(duration_s / step_s)))
+    h = duration_s / nsteps
+    record_every = max(1, int(round(record_step_s / h)))
+    hist = np.empty((nsteps // record_every + 2, HIST_SIZE))
+    stages = np.empty((nsteps if record_stages else 0, 4, STAGE_SIZE))
+    args = loop.args()
+    status, done, row = STATUS_OK, 0, 0
+    bounds = np.linspace(0, nsteps, min(chunks, nsteps) + 1).astype(np.int64)
+    for c in range(bounds.size - 1):
+        status, steps, row = rk4_integrate(x, h, int(bounds[c]), int(bounds[c + 1] - bounds[c]),
+                                           record_every, hist, row, stages, *args)
+        done += steps
+        if progress is not None:
+            progress(done / nsteps)
+        if status != STATUS_OK:
+            break
+    t_end = done * h
+    if status == STATUS_OK:
+        hist[row, HIST_T] = t_end
+        hist[row, HIST_X:HIST_OUT] = x[:BODY_SIZE]
+        hist[row, HIST_OUT:] = loop.outputs(t_end, x)
+        row += 1
+    weights = None
+    if record_stages:
+        stages = stages[:done]
+        weights = np.tile(np.array([1.0, 2.0, 2.0, 1.0]) * h / 6.0, (done, 1))
+    return status, t_end, hist[:row], stages if record_stages else None, weights, h
+
+
+def _run_dopri5(loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step_s,
+                record_stages, progress, chunks):
+    if not (rtol > 0.0 and atol > 0.0 and max_step_s > 0.0):
+        raise ValueError("rtol, atol and max_step_s must be positive")
+    args = loop.args()
+    capacity = int(duration_s / max_step_s) + 1024
+    hist = np.empty((capacity, HIST_SIZE))
+    stages = np.empty((capacity if record_stages else 0, 6, STAGE_SIZE))
+    stage_h = np.empty(capacity if record_stages else 0)
+    t, h, row, srow = 0.0, min(step_s, 1e-3), 0, 0
+    status = STATUS_OK
+    for c in range(chunks):
+        t_stop = duration_s * (c + 1) / chunks
+        while True:
+            status, t, h, row, srow, _ = dopri5_integrate(
+                x, t, t_stop, h, rtol, atol, max_step_s, hist, row, stages, stage_h, srow, *args)
+            if status != STATUS_BUFFER_FULL:
+                break
+            hist = np.concatenate([hist, np.empty_like(hist)])
+            if record_stages:
+                stages = np.concatenate([stages, np.empty_like(stages)])
+                stage_h = np.concatenate([stage_h, np.empty_like(stage_h)])
+        if progress is not None:
+            progress(t / duration_s)
+        if status != STATUS_OK:
+            break
+    weights = stage_h[:srow, None] * DP_WEIGHTS[None, :] if record_stages else None
+    return (status, t, hist[:row], stages[:srow] if record_stages else None, weights,
+            float(np.median(np.diff(hist[:row, HIST_T]))) if row > 1 else h)
+
+
+def require_ok(run: Run, what: str = "learning run") -> Run:
+    """Raise :class:`DivergedError` if the run diverged or ended with non-finite gains."""
+    if run.status != "ok":
+        raise DivergedError(f"{what} {run.message}")
+    if not np.all(np.isfinite(run.gains)):
+        raise DivergedError(f"{what} ended with non-finite gains")
+    return run
+
+
+def simulate_reference(loop: ClosedLoop, duration_s: float, rtol: float = 1e-9,
+                       atol: float = 1e-9, method: str = "DOP853"):
+    """Integrate the same closed loop with ``scipy.integrate.solve_ivp`` (adaptive step).
+
+    Returns the ``OdeResult``; its ``y[:, -1]`` is the final state. Slow (the right-hand
+    side is called from Python): a reference, not a tool.
+    """
+    from scipy.integrate import solve_ivp
+
+    return solve_ivp(loop.rhs(), (0.0, duration_s), loop.initial_state(), method=method,
+                     rtol=rtol, atol=atol)
+
+
+def gains_of_state(loop: ClosedLoop, x: np.ndarray) -> np.ndarray:
+    """The (6, 3) gains theta* held by a closed-loop state."""
+    return loop.outputs(0.0, x)[OUT_THETA:OUT_THETA + 18].reshape(6, 3).copy()
+
+
+RMS_WINDOW_S = 20.0
+"""Final errors are RMS over the last 20 s of a run."""
+
+
+def learn_gains(
+    mission: Mission,
+    hyperparameters: Hyperparameters,
+    vehicle: VehicleProfile,
+    duration_s: float | None = None,
+    step_s: float = 0.01,
+    progress: Callable[[float], None] | None = None,
+    integrator: str = "dopri5",
+):
+    """One learning run from zero gains; returns ``(run, gain_set)``.
+
+    The gain set carries the provenance a gains file needs (mission, duration, step,
+    hyperparameters and their reading, vehicle, controller options, software version).
+
+    Raises:
+        DivergedError: the run diverged or ended with non-finite gains.
+    """
+    from datetime import datetime
+
+    from rcac_companion import __version__
+    from rcac_companion.gains import GainSet
+
+    duration = mission.duration_s if duration_s is None else duration_s
+    run = require_ok(simulate(ClosedLoop(mission, hyperparameters, vehicle), duration, step_s,
+                              integrator=integrator, progress=progress))
+    rms = run.rms_last(RMS_WINDOW_S)
+    provenance = {
+        "software": f"rcac-companion {__version__}",
+        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "method": "CT-RCAC, one run from zero gains, ideal 12-dof model",
+        "integrator": (f"fixed-step RK4, step {run.step_s:g} s" if integrator == "rk4" else
+                       "adaptive Dormand-Prince 5(4), rtol 1e-8, atol 1e-10, max step 0.1 s"),
+        "duration_s": duration,
+        "randomness": "none: the learning run is deterministic",
+        "mission": mission.as_dict(),
+        "vehicle": vehicle.as_dict(),
+        "hyperparameters": hyperparameters.as_dict(),
+    }
+    final_errors = {f"rms_last_{RMS_WINDOW_S:g}s": rms}
+    return run, GainSet(run.gains, provenance, final_errors)
