@@ -35,7 +35,7 @@ def print_learning_summary(summary: dict, mission_name: str) -> None:
     window = key.removeprefix("rms_last_")
     console.print(
         f"RMS error over the last {window}: x {rms['x'] * 100:.2f} cm, y {rms['y'] * 100:.2f} cm, "
-        f"z {rms['z'] * 100:.2f} cm, yaw {rms['yaw']:.4f} rad"
+        f"z {rms['z'] * 100:.2f} cm, yaw {rms['yaw']:.2g} rad"
     )
     console.print(f"compute {summary['compute_s']:.2f} s; gains written to {summary['gains_file']}")
     if summary["plots"]:
