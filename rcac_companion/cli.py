@@ -71,7 +71,174 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--json", action="store_true",
                        help="print gains and summary as JSON on stdout")
     learn.set_defaults(func=cmd_learn)
+
+    val = sub.add_parser(
+        "validate",
+        help="compare baseline, degraded and learned gains in the realistic target plant",
+        description="Fly PX4 defaults (baseline), every default gain x 0.5 (degraded), the "
+        "learned gains as PX4 parameters (learned_px4) and the paper's law with the learned "
+        "gains (learned_ppi) in the target plant, on the same mission and seeds.",
+    )
+    val.add_argument("gains", nargs="?", type=Path, default=None,
+                     help="gains file (default: logs/gains.toml, as written by learn)")
+    val.add_argument("--mission", default="helix", help="waypoint, helix (default) or a path")
+    val.add_argument("--vehicle", default="x500", help="target vehicle: x500 (default) or paper")
+    val.add_argument("--seeds", type=_positive_int, default=5, help="seeds per controller (5)")
+    val.add_argument("--duration", type=_positive_seconds, default=60.0, metavar="S",
+                     help="flight length [s] (default 60)")
+    val.add_argument("--settle", type=_non_negative_seconds, default=10.0, metavar="S",
+                     help="score from this time on [s] (default 10)")
+    val.add_argument("--feedforward", action="store_true",
+                     help="send the mission's velocity as feed-forward (default: position only)")
+    val.add_argument("--mapping", default="matched",
+                     help="gains to PX4: matched (default), structure-aware, one-to-one")
+    val.add_argument("--motor-lag", type=_positive_seconds, default=None, metavar="S",
+                     help="motor time constant up [s] (down is twice it); default the vehicle's")
+    val.add_argument("--delay", type=_non_negative_seconds, default=None, metavar="S",
+                     help="feedback delay [s] (default 0.010)")
+    val.add_argument("--gusts", type=_non_negative_seconds, default=0.0, metavar="M_S",
+                     help="wind gust standard deviation [m/s] (default 0: calm)")
+    val.add_argument("--out", type=Path, default=None, metavar="DIR",
+                     help="folder for figures and comparison.json (default: logs/validate-MISSION)")
+    val.add_argument("--no-plots", action="store_true", help="skip the figures")
+    val.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    val.set_defaults(func=cmd_validate)
+
+    params = sub.add_parser("params", help="PX4 parameters from a gains file")
+    psub = params.add_subparsers(dest="params_command", required=True, parser_class=_Parser)
+    export = psub.add_parser(
+        "export", help="write the learned gains as PX4 parameters (.params and .json)",
+        description="Map a gains file to PX4 parameters for a vehicle and write a "
+        "QGroundControl .params file and a JSON file. Values outside PX4's ranges are "
+        "refused unless --clamp.")
+    export.add_argument("gains", nargs="?", type=Path, default=None,
+                        help="gains file (default: logs/gains.toml)")
+    export.add_argument("--vehicle", default="x500", help="x500 (default) or paper")
+    export.add_argument("--mapping", default="matched",
+                        help="matched (default), structure-aware, one-to-one")
+    export.add_argument("--xy", default="mean", choices=("mean", "x", "y"),
+                        help="PX4 shares x and y gains: which to use (default mean)")
+    export.add_argument("--clamp", action="store_true",
+                        help="bring out-of-range values into range (compensated, reported)")
+    export.add_argument("--out", type=Path, default=None, metavar="PREFIX",
+                        help="output path without suffix (default: logs/params/VEHICLE)")
+    export.add_argument("--json", action="store_true", help="print the parameters as JSON")
+    export.set_defaults(func=cmd_params_export)
     return parser
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _non_negative_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}")
+    return value
+
+
+def _vehicle(name: str):
+    from sim.vehicles import get_vehicle
+
+    try:
+        return get_vehicle(name)
+    except ValueError as exc:
+        raise RcacError(str(exc)) from None
+
+
+def _gains_path(path: Path | None) -> Path:
+    from rcac_companion.paths import default_gains_path
+
+    path = path if path is not None else default_gains_path()
+    if not path.exists():
+        hint = " (run `rcac-companion learn` first)" if path == default_gains_path() else ""
+        raise RcacError(f"{path}: no such gains file{hint}")
+    return path
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from rcac_companion.gains import load_gains
+    from rcac_companion.missions import load_mission
+    from rcac_companion.paths import logs_dir
+    from rcac_companion.progress import progress_bar
+    from rcac_companion.px4_mapping import Mapping
+    from rcac_companion.transfer import TargetScenario
+    from rcac_companion.validate import compare
+    from sim.environment import TargetEnvironment
+    from sim.sensors import SensorProfile
+    from sim.wind import WindProfile
+
+    gains = load_gains(_gains_path(args.gains))
+    mission = load_mission(args.mission)
+    mapping = Mapping.parse(args.mapping)
+    vehicle = _vehicle(args.vehicle)
+    if vehicle.rotors is None:
+        raise RcacError(f"vehicle {vehicle.name!r} has no rotor data for the target plant")
+    if args.motor_lag is not None:
+        vehicle = vehicle.with_motor_lag(args.motor_lag, 2.0 * args.motor_lag)
+    sensors = SensorProfile() if args.delay is None else SensorProfile(delay_s=args.delay)
+    env = TargetEnvironment(sensors=sensors, wind=WindProfile(gust_std_m_s=args.gusts))
+    if args.settle >= args.duration:
+        raise RcacError(f"--settle {args.settle:g} s must be shorter than --duration "
+                        f"{args.duration:g} s")
+    scenario = TargetScenario(mission, vehicle, env, args.duration, args.feedforward, args.settle)
+    with progress_bar(f"validate {mission.name} on {vehicle.name}") as advance:
+        cmp = compare(scenario, gains, args.seeds, mapping, progress=advance)
+    out = args.out or logs_dir() / f"validate-{mission.name}"
+    out.mkdir(parents=True, exist_ok=True)
+    doc = cmp.as_json() | {"gains_file": str(args.gains or _gains_path(None))}
+    (out / "comparison.json").write_text(json.dumps(doc, indent=2))
+    plots = []
+    if not args.no_plots:
+        from rcac_companion.validation_plots import write_validation_plots
+
+        plots = write_validation_plots(cmp, out)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        from rcac_companion.report_tables import print_validation
+
+        print_validation(cmp, out, len(plots))
+    return 0
+
+
+def cmd_params_export(args: argparse.Namespace) -> int:
+    from rcac_companion.gains import load_gains
+    from rcac_companion.paths import logs_dir
+    from rcac_companion.px4_mapping import Mapping, gains_to_px4, write_qgc_params
+
+    path = _gains_path(args.gains)
+    gains = load_gains(path)
+    vehicle = _vehicle(args.vehicle)
+    mapped = gains_to_px4(gains.values, vehicle, Mapping.parse(args.mapping), args.xy,
+                          clamp=args.clamp)
+    prefix = args.out or logs_dir() / "params" / vehicle.name
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    params_file = prefix.with_suffix(".params")
+    json_file = prefix.with_suffix(".json")
+    write_qgc_params(mapped.values, params_file, vehicle.name,
+                     f"from {path}, mapping {mapped.mapping.value}, x/y {mapped.xy_policy}")
+    doc = {"vehicle": vehicle.name, "mapping": mapped.mapping.value, "xy_policy": mapped.xy_policy,
+           "gains_file": str(path), "parameters": mapped.values, "report": mapped.report(),
+           "clamped": list(mapped.clamped)}
+    json_file.write_text(json.dumps(doc, indent=2))
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        from rcac_companion.report_tables import print_params
+
+        print_params(mapped, params_file, json_file)
+    return 0
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
@@ -141,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except RcacError as exc:
         print(f"rcac-companion: error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except BrokenPipeError:  # e.g. piped into head
         return EXIT_FAILURE
     except KeyboardInterrupt:
         print("rcac-companion: interrupted", file=sys.stderr)

@@ -28,6 +28,8 @@ from enum import Enum
 import numpy as np
 from numba import njit
 
+from sim.rotations import euler321_rates, quat_to_rotation, rotation_to_euler321, wrap_pi
+
 LOOPS: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
 """The six loops in the order used everywhere (gains files, arrays, plots)."""
 OUTER_LOOPS = LOOPS[:3]
@@ -165,3 +167,61 @@ def force_to_attitude(fx, fy, fz, yaw, r13, r23, r33, projected, max_tilt):
     if thrust < 0.0:
         thrust = 0.0
     return thrust, roll_d, pitch_d
+
+
+# ---------------------------------------------------------------- the law in discrete time
+# memory of :func:`ppi_update`
+M_INT, M_THRUST, M_ROLL_D, M_PITCH_D, M_TORQUE = 0, 6, 7, 8, 9
+M_SIZE = 12
+
+
+@njit(cache=True)
+def ppi_update(tick, pos_every, dt, meas, ref, gains, opts, mass, gravity, rotor_from_wrench,
+               max_rotor_thrust, mem, u):
+    """The learned P-PI law on a flight controller: one rate-loop tick.
+
+    The outer loops (x, y, z) run every ``pos_every`` ticks, the inner loops (roll, pitch,
+    yaw) every tick of ``dt`` [s]; integrals are forward Euler. Thrust [N] and torque [N m]
+    are turned into rotor thrusts with ``rotor_from_wrench`` (n x 4, the pseudo-inverse of
+    the rotor effectiveness) and then into normalized motor commands ``u`` in [0, 1]
+    (fractions of ``max_rotor_thrust`` [N]), clipped.
+
+    Args:
+        meas: [pos (3), vel (3), q (4), gyro (3)] as measured (NED, FRD).
+        ref: [pos (3), vel (3), yaw]; the velocity is used only with velocity feed-forward.
+        gains: (6, 3) [k_p1, k_p2, k_i] in LOOPS order; opts: ControllerOptions.as_array().
+        mass, gravity: for the gravity feed-forward [kg, m/s^2].
+        mem: M_SIZE floats, zeros at start.
+    """
+    rot = quat_to_rotation(meas[6], meas[7], meas[8], meas[9])
+    if tick % pos_every == 0:
+        dtp = dt * pos_every
+        use_vff = opts[OPT_VELOCITY_FF] > 0.5
+        f = np.empty(3)
+        for i in range(3):
+            e = ref[i] - meas[i]
+            ff = ref[3 + i] if use_vff else 0.0
+            f[i], e_v = ppi_loop(gains[i, 0], gains[i, 1], gains[i, 2], e, meas[3 + i],
+                                 mem[M_INT + i], ff)
+            mem[M_INT + i] += e_v * dtp
+        thrust, roll_d, pitch_d = force_to_attitude(
+            f[0], f[1], f[2] - mass * gravity * opts[OPT_GRAVITY_FF], ref[6], rot[2], rot[5],
+            rot[8], opts[OPT_PROJECTED] > 0.5, opts[OPT_MAX_TILT])
+        mem[M_THRUST] = min(thrust, opts[OPT_MAX_THRUST])
+        mem[M_ROLL_D], mem[M_PITCH_D] = roll_d, pitch_d
+    roll, pitch, yaw = rotation_to_euler321(rot[0], rot[3], rot[6], rot[7], rot[8])
+    rates = euler321_rates(roll, pitch, meas[10], meas[11], meas[12])
+    angles = (roll, pitch, yaw)
+    wanted = (mem[M_ROLL_D], mem[M_PITCH_D], ref[6])
+    for i in range(3):
+        e = wrap_pi(wanted[i] - angles[i])
+        tau, e_v = ppi_loop(gains[3 + i, 0], gains[3 + i, 1], gains[3 + i, 2], e, rates[i],
+                            mem[M_INT + 3 + i], 0.0)
+        mem[M_INT + 3 + i] += e_v * dt
+        lim = opts[OPT_MAX_TORQUE + i]
+        mem[M_TORQUE + i] = max(-lim, min(lim, tau))
+    for r in range(rotor_from_wrench.shape[0]):
+        fr = (rotor_from_wrench[r, 0] * mem[M_THRUST] + rotor_from_wrench[r, 1] * mem[M_TORQUE]
+              + rotor_from_wrench[r, 2] * mem[M_TORQUE + 1]
+              + rotor_from_wrench[r, 3] * mem[M_TORQUE + 2])
+        u[r] = min(max(fr / max_rotor_thrust, 0.0), 1.0)

@@ -40,3 +40,64 @@ def print_learning_summary(summary: dict, mission_name: str) -> None:
     console.print(f"compute {summary['compute_s']:.2f} s; gains written to {summary['gains_file']}")
     if summary["plots"]:
         console.print(f"{len(summary['plots'])} figures in {summary['plots'][0].rsplit('/', 1)[0]}")
+
+
+def print_validation(cmp, out_dir, n_plots: int) -> None:
+    """RMS table of a transfer comparison: mean (and std below) over seeds, ratio to
+    baseline. Position in cm, yaw in mrad, thrust in N, torque in mN m, to fit a terminal."""
+    from rich import box
+
+    from rcac_companion.validate import METRICS
+
+    console = Console()
+    sc = cmp.scenario
+    table = Table(title=f"{sc.mission.name} on {sc.vehicle.name}, {sc.duration_s:g} s, RMS after "
+                  f"{sc.settle_s:g} s, mean / std over {len(cmp.seeds)} seeds, "
+                  f"{'velocity feed-forward' if sc.feedforward else 'position-only setpoints'}",
+                  box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    scale = {"yaw": (1e3, "mrad"), "thrust": (1.0, "N"), "tau_x": (1e3, "mNm"),
+             "tau_y": (1e3, "mNm"), "tau_z": (1e3, "mNm")}
+    table.add_column("controller", no_wrap=True)
+    for m in METRICS:
+        name = {"horizontal": "xy", "thrust": "T"}.get(m, m)
+        table.add_column(f"{name}\n{scale.get(m, (100.0, 'cm'))[1]}", justify="right",
+                         no_wrap=True, min_width=5)
+    ratios = []
+    for label in cmp.runs:
+        s = cmp.summary(label)
+        if not s["stable"]:
+            table.add_row(label, "unstable", *[""] * (len(METRICS) - 1))
+            continue
+        table.add_row(label, *(f"{s['rms'][m] * scale.get(m, (100.0,))[0]:.2f}" for m in METRICS))
+        table.add_row("", *(f"[dim]{s['spread'][m] * scale.get(m, (100.0,))[0]:.2f}[/dim]"
+                            for m in METRICS))
+        if label != "baseline" and cmp.ratio_to_baseline(label) is not None:
+            ratios.append(f"{label} {cmp.ratio_to_baseline(label):.2f}")
+    console.print(table)
+    if ratios:
+        console.print("horizontal RMS / baseline: " + ", ".join(ratios))
+    for label in cmp.runs:
+        for line in cmp.summary(label)["unstable"]:
+            console.print(f"{label} unstable: {line}")
+    report = cmp.mapping.report()
+    if report:
+        console.print(f"learned_px4 ({cmp.mapping.mapping.value} mapping):")
+        for line in report:
+            console.print(f"  {line}")
+    console.print(f"comparison.json and {n_plots} figures in {out_dir}")
+
+
+def print_params(mapped, params_file, json_file) -> None:
+    """The mapped PX4 parameters and the mapping's report."""
+    console = Console()
+    table = Table(title=f"PX4 parameters ({mapped.mapping.value} mapping)")
+    table.add_column("parameter")
+    table.add_column("value", justify="right")
+    table.add_column("before clamping", justify="right")
+    for name, value in mapped.values.items():
+        before = mapped.unclamped[name]
+        table.add_row(name, f"{value:.6g}", "" if before == value else f"{before:.6g}")
+    console.print(table)
+    for line in mapped.report():
+        console.print(line)
+    console.print(f"written: {params_file} and {json_file}")

@@ -29,6 +29,32 @@ POS, VEL, QUAT, RATE = 0, 3, 6, 10
 
 
 @njit(cache=True, inline="always")
+def rigid_body_derivative_forced(
+    x, off, thrust_n, tau_x, tau_y, tau_z, fx_ned, fy_ned, fz_ned, mass_kg, jxx, jyy, jzz,
+    gravity, dx
+) -> None:
+    """:func:`rigid_body_derivative` with an extra force ``(fx, fy, fz)`` [N], world NED
+    (drag, contact), acting at the centre of mass."""
+    qw, qx, qy, qz = x[off + 6], x[off + 7], x[off + 8], x[off + 9]
+    p, q, r = x[off + 10], x[off + 11], x[off + 12]
+    rot = quat_to_rotation(qw, qx, qy, qz)
+    a = thrust_n / mass_kg
+    dx[off + 0] = x[off + 3]
+    dx[off + 1] = x[off + 4]
+    dx[off + 2] = x[off + 5]
+    dx[off + 3] = -a * rot[2] + fx_ned / mass_kg
+    dx[off + 4] = -a * rot[5] + fy_ned / mass_kg
+    dx[off + 5] = gravity - a * rot[8] + fz_ned / mass_kg
+    dx[off + 6] = 0.5 * (-qx * p - qy * q - qz * r)
+    dx[off + 7] = 0.5 * (qw * p + qy * r - qz * q)
+    dx[off + 8] = 0.5 * (qw * q + qz * p - qx * r)
+    dx[off + 9] = 0.5 * (qw * r + qx * q - qy * p)
+    dx[off + 10] = (tau_x - (jzz - jyy) * q * r) / jxx
+    dx[off + 11] = (tau_y - (jxx - jzz) * r * p) / jyy
+    dx[off + 12] = (tau_z - (jyy - jxx) * p * q) / jzz
+
+
+@njit(cache=True, inline="always")
 def rigid_body_derivative(
     x, off, thrust_n, tau_x, tau_y, tau_z, mass_kg, jxx, jyy, jzz, gravity, dx
 ) -> None:
@@ -42,23 +68,8 @@ def rigid_body_derivative(
         gravity: gravitational acceleration [m/s^2] along +z NED.
         dx: output vector.
     """
-    qw, qx, qy, qz = x[off + 6], x[off + 7], x[off + 8], x[off + 9]
-    p, q, r = x[off + 10], x[off + 11], x[off + 12]
-    rot = quat_to_rotation(qw, qx, qy, qz)
-    a = thrust_n / mass_kg
-    dx[off + 0] = x[off + 3]
-    dx[off + 1] = x[off + 4]
-    dx[off + 2] = x[off + 5]
-    dx[off + 3] = -a * rot[2]
-    dx[off + 4] = -a * rot[5]
-    dx[off + 5] = gravity - a * rot[8]
-    dx[off + 6] = 0.5 * (-qx * p - qy * q - qz * r)
-    dx[off + 7] = 0.5 * (qw * p + qy * r - qz * q)
-    dx[off + 8] = 0.5 * (qw * q + qz * p - qx * r)
-    dx[off + 9] = 0.5 * (qw * r + qx * q - qy * p)
-    dx[off + 10] = (tau_x - (jzz - jyy) * q * r) / jxx
-    dx[off + 11] = (tau_y - (jxx - jzz) * r * p) / jyy
-    dx[off + 12] = (tau_z - (jyy - jxx) * p * q) / jzz
+    rigid_body_derivative_forced(x, off, thrust_n, tau_x, tau_y, tau_z, 0.0, 0.0, 0.0,
+                                 mass_kg, jxx, jyy, jzz, gravity, dx)
 
 
 @njit(cache=True, inline="always")

@@ -1,0 +1,298 @@
+"""The 18 physical P-PI gains <-> PX4 parameters.
+
+PX4's cascade (reference/px4.md section 2), per axis, K the outer P, P and I the inner
+(velocity or rate) PI in physical units (m K_vp and m K_vi outer; tau_unit K_r P_r and
+tau_unit K_r I_r inner), for a constant setpoint:
+
+    PX4: u = P (K e - y') + I int(K e - y')      = (P K + I) e - P y' + I K int(e)
+    law: u = k_p1 e + k_p2 (k_p1 e - y') + k_i int(k_p1 e - y')
+           = (k_p1 (1 + k_p2) + k_i) e - k_p2 y' + k_i k_p1 int(e)
+
+(the ``int(-y')`` terms are ``-(y - y0) = e - e0``). Three mappings:
+
+- ``one-to-one``: K = k_p1, P = k_p2, I = k_i. The law's direct term k_p1 e has no PX4
+  path: most of the learned stiffness is lost.
+- ``structure-aware`` (px4.md): P = k_p2, I = k_i, K = k_p1 (1 + k_p2) / k_p2, so that
+  P K = k_p1 (1 + k_p2): proportional and damping parts exact, the integral-of-error
+  coefficient becomes k_i K (instead of k_i k_p1), 1/k_p2 times larger.
+- ``matched`` (default): P = k_p2 and K, I solved so that all three coefficients agree:
+  P K + I = k_p1 (1 + k_p2) + k_i and I K = k_i k_p1, i.e. the larger root of
+  k_p2 K^2 - (k_p1 (1 + k_p2) + k_i) K + k_i k_p1 = 0. For a constant setpoint the PX4
+  cascade is then the learned law itself (up to PX4's limits, filters and D terms). It is the
+  default because it flies closest to the learned law (docs/transfer.md); structure-aware
+  went unstable where k_p2 is small (its integral term grows by 1/k_p2).
+
+The law's numbers are SI (the ``1 +`` adds N/(m/s) to a pure number): the mapping is only
+meaningful for gains in SI units, which gains files guarantee.
+
+PX4 shares x and y (MPC_XY_*): the x/y policy is the mean of the two physical gains by
+default (or ``x`` / ``y``), and the relative difference discarded is reported. The 18 gains
+become 15 PX4 values, plus MC_*RATE_K = 1 which the mapping assumes.
+
+Every value is checked against its PX4 range: refused by default, or with ``clamp``
+brought into range *compensated*: when the inner P of a pair must move, K is rescaled so
+that the stiffness P K and the integral coefficient I K stay (only the damping changes);
+when K must move, P and I are rescaled the same way; what still lies outside is clamped.
+Every change is reported.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from rcac_companion.errors import RcacError
+from sim.px4_parameters import PX4_PARAMETERS
+from sim.vehicles import VehicleProfile
+
+
+class Mapping(Enum):
+    MATCHED = "matched"
+    STRUCTURE_AWARE = "structure-aware"
+    ONE_TO_ONE = "one-to-one"
+
+    @classmethod
+    def parse(cls, value: str) -> Mapping:
+        try:
+            return cls(value)
+        except ValueError:
+            raise RcacError(f"unknown mapping {value!r}; choices: "
+                            f"{', '.join(m.value for m in cls)}") from None
+
+
+XY_POLICIES = ("mean", "x", "y")
+
+
+class ParameterRangeError(RcacError):
+    """A mapped value lies outside its PX4 parameter's range (and clamping was not asked)."""
+
+
+@dataclass(frozen=True)
+class Px4Mapping:
+    """Mapped PX4 parameters and what the mapping had to change.
+
+    Attributes:
+        values: PX4 name -> value (the 15 mapped gains and MC_*RATE_K).
+        unclamped: the values before any clamping.
+        clamped: names whose value the clamping changed (directly or to compensate).
+        xy_discarded: per gain, |x - y| / mean(|x|, |y|) of the physical gains.
+        mapping: which mapping; xy_policy: how x and y were combined.
+        notes: clamp lines (CLAMPED ...) and other remarks, in order.
+    """
+
+    values: dict[str, float]
+    unclamped: dict[str, float]
+    clamped: tuple[str, ...]
+    xy_discarded: dict[str, float]
+    mapping: Mapping
+    xy_policy: str
+    notes: list[str] = field(default_factory=list)
+
+    def report(self) -> list[str]:
+        """Human-readable lines: clamps (with their compensation), the x/y difference
+        discarded, notes."""
+        lines = []
+        for gain, diff in self.xy_discarded.items():
+            if diff > 0.0:
+                lines.append(f"x/y {gain}: PX4 shares x and y; {self.xy_policy} used, "
+                             f"{100 * diff:.1f}% difference discarded")
+        return self.notes + lines
+
+
+def torque_per_unit(vehicle: VehicleProfile) -> tuple[float, float, float]:
+    """Body torque [N m] per normalized PX4 roll, pitch, yaw unit for this vehicle."""
+    if vehicle.rotors is None:
+        raise RcacError(f"vehicle {vehicle.name!r} has no rotor data: no PX4 mapping")
+    return vehicle.rotors.torque_per_unit_nm()
+
+
+def _combine_xy(gains: np.ndarray, policy: str) -> tuple[np.ndarray, dict[str, float]]:
+    if policy not in XY_POLICIES:
+        raise RcacError(f"unknown x/y policy {policy!r}; choices: {', '.join(XY_POLICIES)}")
+    x, y = gains[0], gains[1]
+    xy = {"mean": 0.5 * (x + y), "x": x, "y": y}[policy]
+    scale = 0.5 * (np.abs(x) + np.abs(y))
+    diff = np.where(scale > 0, np.abs(x - y) / np.where(scale > 0, scale, 1.0), 0.0)
+    return xy, {g: float(d) for g, d in zip(("k_p1", "k_p2", "k_i"), diff)}
+
+
+def _loop_to_px4(kp1: float, kp2: float, ki: float, mapping: Mapping, notes: list[str],
+                 loop: str) -> tuple[float, float, float]:
+    """(K, P, I) of PX4's cascade, P and I in the law's physical units."""
+    if mapping is Mapping.ONE_TO_ONE:
+        return kp1, kp2, ki
+    if kp2 <= 0.0:
+        raise RcacError(f"{loop}: the {mapping.value} mapping needs k_p2 > 0, got {kp2:g}")
+    if mapping is Mapping.MATCHED:
+        s = kp1 * (1.0 + kp2) + ki
+        disc = s * s - 4.0 * kp2 * ki * kp1
+        if disc >= 0.0 and s > 0.0:
+            k = (s + math.sqrt(disc)) / (2.0 * kp2)
+            return k, kp2, ki * kp1 / k
+        notes.append(f"{loop}: no matched solution (discriminant {disc:.3g}); "
+                     "used structure-aware")
+    return kp1 * (1.0 + kp2) / kp2, kp2, ki
+
+
+def _loop_from_px4(k: float, p: float, i: float, mapping: Mapping) -> tuple[float, float, float]:
+    """Inverse of :func:`_loop_to_px4`: (k_p1, k_p2, k_i)."""
+    if mapping is Mapping.ONE_TO_ONE:
+        return k, p, i
+    if mapping is Mapping.STRUCTURE_AWARE:
+        return k * p / (1.0 + p), p, i
+    # (1 + p) k_p1^2 - (p k + i) k_p1 + i k = 0; keep the root that maps forward onto k
+    b = p * k + i
+    disc = max(b * b - 4.0 * (1.0 + p) * i * k, 0.0)
+    best, err = None, math.inf
+    root = math.sqrt(disc)
+    for kp1 in ((b + root) / (2.0 * (1.0 + p)), (b - root) / (2.0 * (1.0 + p))):
+        if kp1 == 0.0:
+            continue
+        ki = i * k / kp1
+        again = _loop_to_px4(kp1, p, ki, Mapping.MATCHED, [], "")[0]
+        if abs(again - k) < err:
+            best, err = (kp1, p, ki), abs(again - k)
+    return best
+
+
+_PAIRS = (  # (K, P, I) parameter names and the physical unit of P and I
+    ("MPC_XY_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC"),
+    ("MPC_Z_P", "MPC_Z_VEL_P_ACC", "MPC_Z_VEL_I_ACC"),
+    ("MC_ROLL_P", "MC_ROLLRATE_P", "MC_ROLLRATE_I"),
+    ("MC_PITCH_P", "MC_PITCHRATE_P", "MC_PITCHRATE_I"),
+    ("MC_YAW_P", "MC_YAWRATE_P", "MC_YAWRATE_I"),
+)
+
+
+def _units(vehicle: VehicleProfile) -> tuple[float, ...]:
+    """Physical units of P and I per pair: mass [kg] outer, torque per unit [N m] inner."""
+    m = vehicle.mass_kg
+    return (m, m, *torque_per_unit(vehicle))
+
+
+def _clamp_compensated(values: dict[str, float], changes: list[str]) -> dict[str, float]:
+    v = dict(values)
+
+    def move(name: str, new: float, why: str) -> None:
+        changes.append(f"CLAMPED {name}: {v[name]:.6g} -> {new:.6g} {why}")
+        v[name] = new
+
+    for k_name, p_name, i_name in _PAIRS:
+        pk, pp, pi = (PX4_PARAMETERS[n] for n in (k_name, p_name, i_name))
+        p_new = pp.clamp(v[p_name])
+        if p_new != v[p_name] and p_new > 0.0:
+            scale = v[p_name] / p_new
+            move(p_name, p_new, f"(range [{pp.minimum}, {pp.maximum}] {pp.unit})")
+            move(k_name, v[k_name] * scale, f"to keep the stiffness {p_name} x {k_name}")
+            move(i_name, v[i_name] / scale, f"to keep the integral {k_name} x {i_name}")
+        k_new = pk.clamp(v[k_name])
+        if k_new != v[k_name] and k_new > 0.0:
+            scale = v[k_name] / k_new
+            move(k_name, k_new, f"(range [{pk.minimum}, {pk.maximum}] {pk.unit})")
+            move(p_name, v[p_name] * scale, f"to keep the stiffness {p_name} x {k_name}")
+            move(i_name, v[i_name] * scale, f"to keep the integral {k_name} x {i_name}")
+        for name, p in ((k_name, pk), (p_name, pp), (i_name, pi)):
+            if not p.in_range(v[name]):
+                move(name, p.clamp(v[name]), f"(range [{p.minimum}, {p.maximum}] {p.unit}; "
+                     "no compensation left)")
+    return v
+
+
+def gains_to_px4(gains, vehicle: VehicleProfile, mapping: Mapping = Mapping.MATCHED,
+                 xy_policy: str = "mean", clamp: bool = False) -> Px4Mapping:
+    """Map (6, 3) SI gains to PX4 parameters for ``vehicle``.
+
+    Raises:
+        ParameterRangeError: a value is outside its PX4 range and ``clamp`` is False (the
+            message lists every such value).
+    """
+    g = np.asarray(gains, dtype=float).reshape(6, 3)
+    if not np.all(np.isfinite(g)):
+        raise RcacError("gains must be finite")
+    xy, discarded = _combine_xy(g, xy_policy)
+    loops = (("xy", xy), ("z", g[2]), ("roll", g[3]), ("pitch", g[4]), ("yaw", g[5]))
+    notes: list[str] = []
+    raw: dict[str, float] = {}
+    for (name, row), names, unit in zip(loops, _PAIRS, _units(vehicle)):
+        k, p, i = _loop_to_px4(*row, mapping, notes, name)
+        raw[names[0]], raw[names[1]], raw[names[2]] = float(k), float(p / unit), float(i / unit)
+    for rate in ("MC_ROLLRATE_K", "MC_PITCHRATE_K", "MC_YAWRATE_K"):
+        raw[rate] = 1.0
+    bad = [f"{n} = {v:.6g} outside [{PX4_PARAMETERS[n].minimum}, {PX4_PARAMETERS[n].maximum}] "
+           f"{PX4_PARAMETERS[n].unit}" for n, v in raw.items() if not PX4_PARAMETERS[n].in_range(v)]
+    changes: list[str] = []
+    if bad and not clamp:
+        raise ParameterRangeError(
+            f"{len(bad)} mapped value(s) outside PX4 ranges (use --clamp to bring them into "
+            f"range, compensated and reported): " + "; ".join(bad))
+    values = _clamp_compensated(raw, changes) if bad else dict(raw)
+    clamped = tuple(n for n in values if values[n] != raw[n])
+    notes.append(f"yaw: PX4 runs MC_YAW_P / MC_YAW_WEIGHT on a de-weighted error; the "
+                 f"effective small-angle yaw gain is MC_YAW_P = {values['MC_YAW_P']:.4g}")
+    return Px4Mapping(values, raw, clamped, discarded, mapping, xy_policy, changes + notes)
+
+
+def px4_to_gains(values: dict[str, float], vehicle: VehicleProfile,
+                 mapping: Mapping = Mapping.MATCHED) -> np.ndarray:
+    """Inverse of :func:`gains_to_px4` (x = y): (6, 3) SI gains from PX4 parameters.
+
+    Rate gains are taken in PX4's parallel form, K_r P_r and K_r I_r."""
+    out = np.empty((6, 3))
+    rows = []
+    for names, unit in zip(_PAIRS, _units(vehicle)):
+        k_rate = values.get(names[1].replace("_P", "_K"), 1.0) if names[1].startswith("MC_") \
+            else 1.0
+        rows.append(_loop_from_px4(values[names[0]], unit * k_rate * values[names[1]],
+                                   unit * k_rate * values[names[2]], mapping))
+    out[0] = out[1] = rows[0]
+    out[2:] = rows[1:]
+    return out
+
+
+def px4_physical(values: dict[str, float], vehicle: VehicleProfile) -> dict[str, float]:
+    """PX4's own gains in physical units: velocity P [N s/m], I [N/m] per axis pair;
+    rate P [N m s/rad], I [N m/rad] per axis; position and attitude P [1/s] unchanged."""
+    out = {}
+    for names, unit in zip(_PAIRS, _units(vehicle)):
+        k_rate = values.get(names[1].replace("_P", "_K"), 1.0) if names[1].startswith("MC_") \
+            else 1.0
+        out[names[0]] = values[names[0]]
+        out[names[1]] = unit * k_rate * values[names[1]]
+        out[names[2]] = unit * k_rate * values[names[2]]
+    return out
+
+
+def write_qgc_params(values: dict[str, float], path, vehicle_name: str, comment: str = "") -> None:
+    """QGroundControl ``.params`` file (tab-separated; type 9 = MAV_PARAM_TYPE_REAL32)."""
+    lines = [
+        "# Onboard parameters for Vehicle 1",
+        "#",
+        "# Stack: PX4 Pro",
+        "# Vehicle: Multi-Rotor",
+        f"# Written by rcac-companion for vehicle profile {vehicle_name!r}",
+    ]
+    if comment:
+        lines += [f"# {c}" for c in comment.splitlines()]
+    lines += ["#", "# Vehicle-Id Component-Id Name Value Type"]
+    for name in sorted(values):
+        value32 = float(np.float32(values[name]))
+        lines.append(f"1\t1\t{name}\t{value32!r}\t9")
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def read_qgc_params(path) -> dict[str, float]:
+    """Read a QGroundControl ``.params`` file back (comments skipped)."""
+    out = {}
+    with open(path) as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip() or line.startswith("#"):
+                continue
+            parts = line.rstrip("\n").split("\t")
+            if len(parts) != 5:
+                raise RcacError(f"{path}:{n}: expected 5 tab-separated fields")
+            out[parts[2]] = float(parts[3])
+    return out

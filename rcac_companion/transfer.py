@@ -1,0 +1,262 @@
+"""Fly a controller in the realistic target plant: the transfer experiment.
+
+Two controllers share one loop and one actuator path (normalized motor commands ->
+ESC -> lagged, saturated rotors):
+
+- ``PX4``: the PX4-like cascade of :mod:`sim.px4_autopilot` with a PX4 parameter set
+  (baseline, degraded, or learned gains mapped to PX4 parameters);
+- ``PPI``: the paper's own law with the learned gains (:func:`controller.ppi_update`), as
+  the paper flew it in its Simulink target.
+
+Each physics step (RK4, held inputs) the true state enters a delay line; at every rate-loop
+tick the controller gets the delayed state plus seeded noise, the gyro low-passed. A run
+that produces non-finite numbers, strays more than 20 m from the reference or tilts past
+89 deg is stopped and reported unstable, never as a crash.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+from numba import njit
+
+from rcac_companion.controller import M_SIZE, ControllerOptions, ppi_update
+from rcac_companion.missions import Mission, reference
+from sim.environment import TargetEnvironment
+from sim.px4_autopilot import S_SIZE, parameter_vector, px4_update
+from sim.rotations import quat_to_rotation, rotation_to_euler321
+from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, biquad, perturb_quaternion
+from sim.target_plant import (
+    P_WMAX,
+    P_WMIN,
+    hover_state,
+    plant_parameters,
+    plant_step,
+    rotor_wrench,
+)
+from sim.vehicles import VehicleProfile
+from sim.wind import wind_series
+
+ERROR_BOUND_M = 20.0
+TILT_BOUND_RAD = math.radians(89.0)
+RECORD_HZ = 100.0
+
+# record columns
+R_T, R_POS, R_VEL, R_EULER, R_REF, R_YAW_REF, R_THRUST, R_TORQUE = 0, 1, 4, 7, 10, 13, 14, 15
+R_SIZE = 18
+STATUS_OK, STATUS_NONFINITE, STATUS_ASTRAY, STATUS_TILT = 0, 1, 2, 3
+
+
+class ControllerKind(IntEnum):
+    PX4 = 0
+    PPI = 1
+
+
+@dataclass(frozen=True)
+class TargetController:
+    """A controller to fly in the target.
+
+    Attributes:
+        label: name in tables and plots.
+        kind: PX4-like cascade or the learned P-PI law.
+        px4_parameters: full PX4 parameter set (name -> value) for ``PX4``.
+        gains: (6, 3) learned gains for ``PPI``.
+        options: the law's options for ``PPI``.
+    """
+
+    label: str
+    kind: ControllerKind
+    px4_parameters: dict[str, float] | None = None
+    gains: np.ndarray | None = None
+    options: ControllerOptions = field(default_factory=ControllerOptions)
+
+
+@dataclass(frozen=True)
+class TargetScenario:
+    """Attributes:
+        mission: reference trajectory (flown from a hover at the mission's start point).
+        vehicle: the target vehicle (with rotors).
+        environment: rates, sensors, wind.
+        duration_s: flight length [s].
+        feedforward: send the mission's velocity as feed-forward (PX4: vel_ff; P-PI: the
+            velocity feed-forward option). Off: position-only setpoints, as the paper's helix.
+        settle_s: metrics ignore the first ``settle_s`` seconds [s].
+    """
+
+    mission: Mission
+    vehicle: VehicleProfile
+    environment: TargetEnvironment = field(default_factory=TargetEnvironment)
+    duration_s: float = 60.0
+    feedforward: bool = False
+    settle_s: float = 10.0
+
+
+@dataclass
+class TargetRun:
+    """A flight in the target, recorded at 100 Hz (true state, not the measurement).
+
+    Attributes:
+        label: controller label; seed: noise and wind seed.
+        t, position, velocity, euler, reference, yaw_reference: signals (NED, rad).
+        thrust [N], torque [N m, FRD]: produced by the rotors.
+        stable: False if the run was stopped (see the module docstring); message says why.
+        settle_s: start of the scored window [s].
+    """
+
+    label: str
+    seed: int
+    t: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    euler: np.ndarray
+    reference: np.ndarray
+    yaw_reference: np.ndarray
+    thrust: np.ndarray
+    torque: np.ndarray
+    stable: bool
+    message: str
+    settle_s: float
+
+    def metrics(self) -> dict[str, float] | None:
+        """RMS over t >= settle_s of the position error per axis and horizontal [m], yaw
+        error [rad], thrust [N] and each torque component [N m]; None if unstable."""
+        if not self.stable:
+            return None
+        sel = self.t >= self.settle_s
+        err = self.position[sel] - self.reference[sel]
+        yaw = (self.euler[sel, 2] - self.yaw_reference[sel] + np.pi) % (2 * np.pi) - np.pi
+
+        def rms(v):
+            return float(np.sqrt(np.mean(v ** 2)))
+
+        return {
+            "x": rms(err[:, 0]), "y": rms(err[:, 1]), "z": rms(err[:, 2]),
+            "horizontal": rms(np.hypot(err[:, 0], err[:, 1])), "yaw": rms(yaw),
+            "thrust": rms(self.thrust[sel]), "tau_x": rms(self.torque[sel, 0]),
+            "tau_y": rms(self.torque[sel, 1]), "tau_z": rms(self.torque[sel, 2]),
+        }
+
+
+@njit(cache=True)
+def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, plant, rotor_xy,
+                 rotor_dir, wind, noise, gyro_coef, traj_kind, traj, yaw_ref, use_vff, prm,
+                 mixer, gains, opts, rotor_from_wrench, max_rotor_thrust, record_every, rec):
+    n_rot = rotor_dir.size
+    work = np.empty((5, x.size))
+    line = np.empty((delay + 1, 13))
+    for j in range(delay + 1):
+        line[j] = x[:13]
+    mem_px4 = np.zeros(S_SIZE)
+    mem_ppi = np.zeros(M_SIZE)
+    gyro_state = np.zeros((3, 2))  # at rest: the vehicle starts hovering, rates zero
+    u = np.zeros(n_rot)
+    w_cmd = x[13:13 + n_rot].copy()
+    meas = np.empty(13)
+    ref = np.empty(7)
+    dt_rate = h * rate_every
+    tick, row = 0, 0
+    for k in range(nsteps):
+        t = k * h
+        line[k % (delay + 1)] = x[:13]
+        rn, re, rd, vn, ve, vd = reference(traj_kind, traj, t)
+        if k % rate_every == 0:
+            d = line[(k - delay) % (delay + 1)] if k >= delay else line[0]
+            nz = noise[tick]
+            for i in range(3):
+                meas[i] = d[i] + nz[N_POS + i]
+                meas[3 + i] = d[3 + i] + nz[N_VEL + i]
+                meas[10 + i] = biquad(gyro_coef, gyro_state, i, d[10 + i] + nz[N_GYRO + i])
+            q = perturb_quaternion(d[6], d[7], d[8], d[9], nz[N_ATT], nz[N_ATT + 1],
+                                   nz[N_ATT + 2])
+            meas[6], meas[7], meas[8], meas[9] = q[0], q[1], q[2], q[3]
+            ref[0], ref[1], ref[2] = rn, re, rd
+            ref[3], ref[4], ref[5] = vn * use_vff, ve * use_vff, vd * use_vff
+            ref[6] = yaw_ref
+            if kind == 0:
+                px4_update(tick, pos_every, att_every, dt_rate, meas, ref, prm, mixer, mem_px4, u)
+            else:
+                ppi_update(tick, pos_every, dt_rate, meas, ref, gains, opts, plant[0], plant[4],
+                           rotor_from_wrench, max_rotor_thrust, mem_ppi, u)
+            for i in range(n_rot):
+                w_cmd[i] = max(plant[P_WMAX] * math.sqrt(u[i]), plant[P_WMIN])
+            tick += 1
+        if k % record_every == 0 and row < rec.shape[0]:
+            rot = quat_to_rotation(x[6], x[7], x[8], x[9])
+            e = rotation_to_euler321(rot[0], rot[3], rot[6], rot[7], rot[8])
+            thrust, tx, ty, tz = rotor_wrench(x, plant, rotor_xy, rotor_dir)
+            rec[row, 0] = t
+            for i in range(3):
+                rec[row, 1 + i] = x[i]
+                rec[row, 4 + i] = x[3 + i]
+                rec[row, 7 + i] = e[i]
+            rec[row, 10], rec[row, 11], rec[row, 12] = rn, re, rd
+            rec[row, 13] = yaw_ref
+            rec[row, 14], rec[row, 15], rec[row, 16], rec[row, 17] = thrust, tx, ty, tz
+            row += 1
+        plant_step(x, h, w_cmd, wind[k], plant, rotor_xy, rotor_dir, work)
+        for j in range(x.size):
+            if not math.isfinite(x[j]):
+                return STATUS_NONFINITE, k + 1, row
+        err = math.sqrt((x[0] - rn) ** 2 + (x[1] - re) ** 2 + (x[2] - rd) ** 2)
+        if err > ERROR_BOUND_M:
+            return STATUS_ASTRAY, k + 1, row
+        rz = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])  # cos(tilt)
+        if rz < math.cos(TILT_BOUND_RAD):
+            return STATUS_TILT, k + 1, row
+    return STATUS_OK, nsteps, row
+
+
+def fly_target(scenario: TargetScenario, controller: TargetController, seed: int) -> TargetRun:
+    """Fly ``controller`` on ``scenario`` with the noise and wind of ``seed``."""
+    env, vehicle = scenario.environment, scenario.vehicle
+    plant, rotor_xy, rotor_dir = plant_parameters(vehicle)
+    h = 1.0 / env.physics_hz
+    nsteps = int(round(scenario.duration_s * env.physics_hz))
+    rng = np.random.default_rng(seed)
+    noise = env.sensors.noise_table(nsteps // env.rate_every + 2, rng)
+    wind = wind_series(env.wind, nsteps, h, rng)
+    gyro_coef = env.sensors.gyro_filter(env.rate_loop_hz)
+    mixer = vehicle.rotors.normalized_mixer()
+    if controller.kind is ControllerKind.PX4:
+        prm = parameter_vector(controller.px4_parameters or {})
+        gains = np.zeros((6, 3))
+        opts = ControllerOptions().as_array()
+    else:
+        prm = parameter_vector({})
+        gains = np.ascontiguousarray(controller.gains, dtype=np.float64).reshape(6, 3)
+        options = controller.options
+        if scenario.feedforward and not options.velocity_feedforward:
+            import dataclasses
+
+            options = dataclasses.replace(options, velocity_feedforward=True)
+        opts = options.as_array()
+    rotor_from_wrench = np.linalg.pinv(vehicle.rotors.effectiveness())
+    record_every = max(1, int(round(env.physics_hz / RECORD_HZ)))
+    rec = np.empty((nsteps // record_every + 1, R_SIZE))
+    x = hover_state(vehicle)
+    mission = scenario.mission
+    status, steps, rows = _target_loop(
+        int(controller.kind), x, nsteps, h, env.rate_every, env.position_every,
+        env.attitude_every, env.delay_steps, plant, rotor_xy, rotor_dir, wind, noise, gyro_coef,
+        int(mission.kind), mission.params, float(mission.yaw_rad), float(scenario.feedforward),
+        prm, mixer, gains, opts, rotor_from_wrench, vehicle.rotors.max_thrust_per_rotor_n,
+        record_every, rec)
+    rec = rec[:rows]
+    message = {
+        STATUS_OK: "",
+        STATUS_NONFINITE: "non-finite state",
+        STATUS_ASTRAY: f"more than {ERROR_BOUND_M:g} m from the reference",
+        STATUS_TILT: f"tilted past {math.degrees(TILT_BOUND_RAD):.0f} deg",
+    }[status]
+    if status != STATUS_OK:
+        message = f"unstable at t = {steps * h:.2f} s: {message}"
+    return TargetRun(
+        label=controller.label, seed=seed, t=rec[:, R_T], position=rec[:, R_POS:R_POS + 3],
+        velocity=rec[:, R_VEL:R_VEL + 3], euler=rec[:, R_EULER:R_EULER + 3],
+        reference=rec[:, R_REF:R_REF + 3], yaw_reference=rec[:, R_YAW_REF],
+        thrust=rec[:, R_THRUST], torque=rec[:, R_TORQUE:R_TORQUE + 3],
+        stable=status == STATUS_OK, message=message, settle_s=scenario.settle_s,
+    )
