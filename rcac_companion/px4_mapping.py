@@ -137,7 +137,8 @@ def _loop_to_px4(kp1: float, kp2: float, ki: float, mapping: Mapping, notes: lis
     return kp1 * (1.0 + kp2) / kp2, kp2, ki
 
 
-def _loop_from_px4(k: float, p: float, i: float, mapping: Mapping) -> tuple[float, float, float]:
+def _loop_from_px4(k: float, p: float, i: float, mapping: Mapping,
+                   loop: str = "") -> tuple[float, float, float]:
     """Inverse of :func:`_loop_to_px4`: (k_p1, k_p2, k_i)."""
     if mapping is Mapping.ONE_TO_ONE:
         return k, p, i
@@ -145,7 +146,11 @@ def _loop_from_px4(k: float, p: float, i: float, mapping: Mapping) -> tuple[floa
         return k * p / (1.0 + p), p, i
     # (1 + p) k_p1^2 - (p k + i) k_p1 + i k = 0; keep the root that maps forward onto k
     b = p * k + i
-    disc = max(b * b - 4.0 * (1.0 + p) * i * k, 0.0)
+    disc = b * b - 4.0 * (1.0 + p) * i * k
+    if disc < 0.0:
+        raise RcacError(f"{loop}: PX4's (P {k:.4g}, rate P {p:.4g}, rate I {i:.4g}) has no "
+                        "matched equivalent in the learned law (its integral is too large "
+                        "for its stiffness); use the structure-aware or one-to-one mapping")
     best, err = None, math.inf
     root = math.sqrt(disc)
     for kp1 in ((b + root) / (2.0 * (1.0 + p)), (b - root) / (2.0 * (1.0 + p))):
@@ -242,11 +247,11 @@ def px4_to_gains(values: dict[str, float], vehicle: VehicleProfile,
     Rate gains are taken in PX4's parallel form, K_r P_r and K_r I_r."""
     out = np.empty((6, 3))
     rows = []
-    for names, unit in zip(_PAIRS, _units(vehicle)):
+    for names, unit, loop in zip(_PAIRS, _units(vehicle), ("xy", "z", "roll", "pitch", "yaw")):
         k_rate = values.get(names[1].replace("_P", "_K"), 1.0) if names[1].startswith("MC_") \
             else 1.0
         rows.append(_loop_from_px4(values[names[0]], unit * k_rate * values[names[1]],
-                                   unit * k_rate * values[names[2]], mapping))
+                                   unit * k_rate * values[names[2]], mapping, loop))
     out[0] = out[1] = rows[0]
     out[2:] = rows[1:]
     return out
