@@ -117,7 +117,8 @@ def test_wind_gusts_have_the_stated_statistics_and_are_seeded():
 
 def test_environment_rates_must_divide():
     env = TargetEnvironment()
-    assert (env.rate_every, env.attitude_every, env.position_every, env.delay_steps) == (2, 2, 5, 10)
+    steps = (env.rate_every, env.attitude_every, env.position_every, env.delay_steps)
+    assert steps == (2, 2, 5, 10)
     with pytest.raises(ValueError, match=r"rate_loop_hz \(400 Hz\) must divide physics_hz"):
         TargetEnvironment(rate_loop_hz=400.0)
     with pytest.raises(ValueError, match="position_loop_hz"):

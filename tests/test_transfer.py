@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from conftest import learning_run
+
 from rcac_companion.gains import GainSet
 from rcac_companion.missions import load_mission
 from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
