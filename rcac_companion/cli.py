@@ -83,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="gains file (default: logs/gains.toml, as written by learn)")
     val.add_argument("--mission", default="helix", help="waypoint, helix (default) or a path")
     val.add_argument("--vehicle", default="x500", help="target vehicle: x500 (default) or paper")
+    val.add_argument("--target", choices=("plant", "rotorpy"), default="plant",
+                     help="plant: this project's target plant (default); rotorpy: RotorPy's "
+                     "multirotor (optional extra; about 3x real time, control at 250 Hz)")
     val.add_argument("--seeds", type=_positive_int, default=5, help="seeds per controller (5)")
     val.add_argument("--duration", type=_positive_seconds, default=60.0, metavar="S",
                      help="flight length [s] (default 60)")
@@ -187,16 +190,28 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.motor_lag is not None:
         vehicle = vehicle.with_motor_lag(args.motor_lag, 2.0 * args.motor_lag)
     sensors = SensorProfile() if args.delay is None else SensorProfile(delay_s=args.delay)
-    env = TargetEnvironment(sensors=sensors, wind=WindProfile(gust_std_m_s=args.gusts))
+    rates = {}
+    fly = None
+    if args.target == "rotorpy":
+        from rcac_companion.rotorpy_target import fly_rotorpy, require_rotorpy
+
+        require_rotorpy()
+        if args.gusts:
+            raise RcacError("--gusts is not supported with --target rotorpy")
+        rates = {"rate_loop_hz": 250.0, "attitude_loop_hz": 250.0, "position_loop_hz": 50.0}
+        fly = fly_rotorpy
+    env = TargetEnvironment(sensors=sensors, wind=WindProfile(gust_std_m_s=args.gusts), **rates)
     if args.settle >= args.duration:
         raise RcacError(f"--settle {args.settle:g} s must be shorter than --duration "
                         f"{args.duration:g} s")
     scenario = TargetScenario(mission, vehicle, env, args.duration, args.feedforward, args.settle)
     with progress_bar(f"validate {mission.name} on {vehicle.name}") as advance:
-        cmp = compare(scenario, gains, args.seeds, mapping, progress=advance)
+        cmp = compare(scenario, gains, args.seeds, mapping, progress=advance,
+                      **({"fly": fly} if fly else {}))
     out = args.out or logs_dir() / f"validate-{mission.name}"
     out.mkdir(parents=True, exist_ok=True)
-    doc = cmp.as_json() | {"gains_file": str(args.gains or _gains_path(None))}
+    doc = cmp.as_json() | {"gains_file": str(args.gains or _gains_path(None)),
+                           "target": args.target}
     (out / "comparison.json").write_text(json.dumps(doc, indent=2))
     plots = []
     if not args.no_plots:

@@ -124,15 +124,18 @@ def build_controllers(scenario: TargetScenario, gains: GainSet,
 
 
 def compare(scenario: TargetScenario, gains: GainSet, seeds: int = 5,
-            mapping: Mapping = Mapping.MATCHED, progress=None) -> Comparison:
-    """Fly the four controllers on ``scenario`` for seeds 0..seeds-1."""
+            mapping: Mapping = Mapping.MATCHED, progress=None, fly=fly_target) -> Comparison:
+    """Fly the four controllers on ``scenario`` for seeds 0..seeds-1.
+
+    ``fly`` is the target: :func:`~rcac_companion.transfer.fly_target` (our plant) or
+    :func:`~rcac_companion.rotorpy_target.fly_rotorpy`."""
     controllers, mapped = build_controllers(scenario, gains, mapping)
     seed_list = tuple(range(seeds))
     runs: dict[str, list[TargetRun]] = {label: [] for label in controllers}
     total, done = len(controllers) * len(seed_list), 0
     for label, ctrl in controllers.items():
         for seed in seed_list:
-            runs[label].append(fly_target(scenario, ctrl, seed))
+            runs[label].append(fly(scenario, ctrl, seed))
             done += 1
             if progress is not None:
                 progress(done / total)

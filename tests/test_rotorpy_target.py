@@ -1,0 +1,65 @@
+"""The transfer comparison in RotorPy, a target environment this team did not write."""
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import learning_run
+from rcac_companion.gains import GainSet
+from rcac_companion.missions import load_mission
+from rcac_companion.rotorpy_target import (
+    ned_to_rotorpy,
+    quat_ned_to_rotorpy,
+    quat_rotorpy_to_ned,
+    rotorpy_params,
+)
+from rcac_companion.transfer import TargetScenario
+from sim.environment import TargetEnvironment
+from sim.rotations import euler321_to_quat, quat_to_rotation
+from sim.vehicles import X500
+
+rotorpy = pytest.importorskip(
+    "rotorpy", reason="RotorPy is an optional extra: pip install -e '.[rotorpy]' (CI installs it)")
+
+
+def test_frame_conversions_are_consistent():
+    from scipy.spatial.transform import Rotation
+
+    q = euler321_to_quat(0.2, -0.3, 1.1)
+    r_ned = np.array(quat_to_rotation(*q)).reshape(3, 3)
+    r_rp = Rotation.from_quat(quat_ned_to_rotorpy(q)).as_matrix()  # scipy: scalar last
+    v_frd = np.array([0.3, -1.2, 2.0])
+    np.testing.assert_allclose(r_rp @ ned_to_rotorpy(v_frd), ned_to_rotorpy(r_ned @ v_frd),
+                               atol=1e-12)
+    np.testing.assert_allclose(quat_rotorpy_to_ned(quat_ned_to_rotorpy(q)), q)
+
+
+def test_rotorpy_hovers_with_x500_numbers():
+    from rotorpy.vehicles.multirotor import Multirotor
+
+    r = X500.rotors
+    w = math.sqrt(X500.hover_thrust_n / 4 / r.thrust_coefficient)
+    state = {"x": np.zeros(3), "v": np.zeros(3), "q": np.array([0, 0, 0, 1.0]), "w": np.zeros(3),
+             "wind": np.zeros(3), "rotor_speeds": np.full(4, w)}
+    quad = Multirotor(rotorpy_params(X500), initial_state=state,
+                      control_abstraction="cmd_motor_speeds", aero=True)
+    for _ in range(100):
+        state = quad.step(state, {"cmd_motor_speeds": np.full(4, w)}, 0.01)
+    np.testing.assert_allclose(state["x"], 0.0, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_the_papers_result_holds_in_rotorpy():
+    """Helix on the x500 in RotorPy (20 s, scored after 10 s, one seed): degraded >= 1.5x the
+    baseline; the learned law stable and within 1.3x; learned-as-PX4 stable."""
+    from rcac_companion.rotorpy_target import fly_rotorpy
+    from rcac_companion.validate import compare
+
+    env = TargetEnvironment(rate_loop_hz=250.0, attitude_loop_hz=250.0, position_loop_hz=50.0)
+    scenario = TargetScenario(load_mission("helix"), X500, env, duration_s=20.0)
+    cmp = compare(scenario, GainSet(learning_run("helix").gains), seeds=1, fly=fly_rotorpy)
+    assert all(cmp.stable(label) for label in cmp.runs)
+    assert cmp.ratio_to_baseline("degraded") >= 1.5
+    assert cmp.ratio_to_baseline("learned_ppi") <= 1.3
+    assert cmp.ratio_to_baseline("learned_px4") < 1.6
