@@ -27,7 +27,10 @@ meaningful for gains in SI units, which gains files guarantee.
 
 PX4 shares x and y (MPC_XY_*): the x/y policy is the mean of the two physical gains by
 default (or ``x`` / ``y``), and the relative difference discarded is reported. The 18 gains
-become 15 PX4 values, plus MC_*RATE_K = 1 which the mapping assumes.
+become 15 PX4 values, plus MC_*RATE_K = 1 which the mapping assumes and the D gains at
+their minimum (the law has no D term; PX4's default rate D, acting on the measured angular
+acceleration like extra inertia, grew an oscillation on the lightly damped learned roll
+loop: docs/transfer.md).
 
 Every value is checked against its PX4 range: refused by default, or with ``clamp``
 brought into range *compensated*: when the inner P of a pair must move, K is rescaled so
@@ -172,6 +175,11 @@ _PAIRS = (  # (K, P, I) parameter names and the physical unit of P and I
 )
 
 
+NO_DERIVATIVE = ("MC_ROLLRATE_D", "MC_PITCHRATE_D", "MC_YAWRATE_D", "MPC_XY_VEL_D_ACC",
+                 "MPC_Z_VEL_D_ACC")
+"""D gains the mapping sets to their minimum (MPC_XY_VEL_D_ACC cannot go below 0.1)."""
+
+
 def _units(vehicle: VehicleProfile) -> tuple[float, ...]:
     """Physical units of P and I per pair: mass [kg] outer, torque per unit [N m] inner."""
     m = vehicle.mass_kg
@@ -226,6 +234,10 @@ def gains_to_px4(gains, vehicle: VehicleProfile, mapping: Mapping = Mapping.MATC
         raw[names[0]], raw[names[1]], raw[names[2]] = float(k), float(p / unit), float(i / unit)
     for rate in ("MC_ROLLRATE_K", "MC_PITCHRATE_K", "MC_YAWRATE_K"):
         raw[rate] = 1.0
+    # The law has no D term: PX4's D (on measured angular or linear acceleration) acts like
+    # extra inertia and, on a lightly damped learned loop, grew an oscillation (docs).
+    for name in NO_DERIVATIVE:
+        raw[name] = PX4_PARAMETERS[name].minimum
     bad = [f"{n} = {v:.6g} outside [{PX4_PARAMETERS[n].minimum}, {PX4_PARAMETERS[n].maximum}] "
            f"{PX4_PARAMETERS[n].unit}" for n, v in raw.items() if not PX4_PARAMETERS[n].in_range(v)]
     changes: list[str] = []
@@ -235,6 +247,8 @@ def gains_to_px4(gains, vehicle: VehicleProfile, mapping: Mapping = Mapping.MATC
             f"range, compensated and reported): " + "; ".join(bad))
     values = _clamp_compensated(raw, changes) if bad else dict(raw)
     clamped = tuple(n for n in values if values[n] != raw[n])
+    notes.append("D terms set to their PX4 minimum (the learned law has none): "
+                 + ", ".join(f"{n} = {values[n]:g}" for n in NO_DERIVATIVE))
     notes.append(f"yaw: PX4 runs MC_YAW_P / MC_YAW_WEIGHT on a de-weighted error; the "
                  f"effective small-angle yaw gain is MC_YAW_P = {values['MC_YAW_P']:.4g}")
     return Px4Mapping(values, raw, clamped, discarded, mapping, xy_policy, changes + notes)

@@ -24,7 +24,13 @@ import numpy as np
 from rcac_companion.controller import M_SIZE, ppi_update
 from rcac_companion.errors import RcacError
 from rcac_companion.missions import reference
-from rcac_companion.transfer import ControllerKind, TargetController, TargetRun, TargetScenario
+from rcac_companion.transfer import (
+    ControllerKind,
+    TargetController,
+    TargetRun,
+    TargetScenario,
+    _growing_error,
+)
 from sim.px4_autopilot import S_SIZE, parameter_vector, px4_update
 from sim.rotations import quat_to_rotation, rotation_to_euler321
 from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, biquad, perturb_quaternion
@@ -159,6 +165,9 @@ def fly_rotorpy(scenario: TargetScenario, controller: TargetController, seed: in
             message = f"unstable at t = {t + dt:.2f} s in RotorPy"
             break
     rec = rec[:rows]
+    if stable:
+        message = _growing_error(rec[:, 0], rec[:, 1:4] - rec[:, 10:13], scenario.settle_s)
+        stable = not message
     return TargetRun(
         label=controller.label, seed=seed, t=rec[:, 0], position=rec[:, 1:4],
         velocity=rec[:, 4:7], euler=rec[:, 7:10], reference=rec[:, 10:13],

@@ -11,7 +11,9 @@ ESC -> lagged, saturated rotors):
 Each physics step (RK4, held inputs) the true state enters a delay line; at every rate-loop
 tick the controller gets the delayed state plus seeded noise, the gyro low-passed. A run
 that produces non-finite numbers, strays more than 20 m from the reference or tilts past
-89 deg is stopped and reported unstable, never as a crash.
+89 deg is stopped and reported unstable, never as a crash; so is one whose tracking error
+keeps growing (RMS of the last quarter of the scored window above 1.5x that of its second
+quarter and above 2 cm).
 """
 
 from __future__ import annotations
@@ -209,6 +211,27 @@ def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, pl
     return STATUS_OK, nsteps, row
 
 
+GROWTH_RATIO = 1.5
+GROWTH_FLOOR_M = 0.02
+
+
+def _growing_error(t: np.ndarray, err: np.ndarray, settle_s: float) -> str:
+    """A flight whose tracking error keeps growing is unstable even inside the bounds: the
+    RMS error over the last quarter of the scored window may not exceed 1.5x that of its
+    second quarter (and 2 cm). Returns the reason, or ''."""
+    sel = t >= settle_s
+    if sel.sum() < 8:
+        return ""
+    tt, e = t[sel], np.linalg.norm(err[sel], axis=1)
+    q1, q2, q3 = np.quantile(tt, [0.25, 0.5, 0.75])
+    mid = np.sqrt(np.mean(e[(tt >= q1) & (tt < q2)] ** 2))
+    end = np.sqrt(np.mean(e[tt >= q3] ** 2))
+    if end > GROWTH_RATIO * mid and end > GROWTH_FLOOR_M:
+        return (f"unstable: tracking error growing (RMS {mid:.3f} m -> {end:.3f} m over the "
+                "scored window)")
+    return ""
+
+
 def fly_target(scenario: TargetScenario, controller: TargetController, seed: int) -> TargetRun:
     """Fly ``controller`` on ``scenario`` with the noise and wind of ``seed``."""
     env, vehicle = scenario.environment, scenario.vehicle
@@ -253,6 +276,9 @@ def fly_target(scenario: TargetScenario, controller: TargetController, seed: int
     }[status]
     if status != STATUS_OK:
         message = f"unstable at t = {steps * h:.2f} s: {message}"
+    elif growing := _growing_error(rec[:, R_T], rec[:, R_POS:R_POS + 3] - rec[:, R_REF:R_REF + 3],
+                                   scenario.settle_s):
+        status, message = STATUS_ASTRAY, growing
     return TargetRun(
         label=controller.label, seed=seed, t=rec[:, R_T], position=rec[:, R_POS:R_POS + 3],
         velocity=rec[:, R_VEL:R_VEL + 3], euler=rec[:, R_EULER:R_EULER + 3],

@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
-from conftest import learning_run
 
+from conftest import learning_run
 from rcac_companion.cli import main
 from rcac_companion.gains import GainSet, save_gains
 from rcac_companion.px4_mapping import read_qgc_params

@@ -3,8 +3,8 @@ integrator, determinism, divergence."""
 
 import numpy as np
 import pytest
-from conftest import learning_run
 
+from conftest import learning_run
 from rcac_companion.controller import LOOPS
 from rcac_companion.hyperparameters import load_hyperparameters
 from rcac_companion.learn import (

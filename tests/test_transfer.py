@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from conftest import learning_run
 
+from conftest import learning_run
 from rcac_companion.gains import GainSet
 from rcac_companion.missions import load_mission
 from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
@@ -71,3 +71,28 @@ def test_velocity_feedforward_removes_the_ramp_lag_of_the_baseline():
     run = fly_target(sc, TargetController("b", ControllerKind.PX4,
                                           px4_defaults(X500.px4_airframe)), 0)
     assert run.metrics()["horizontal"] < 0.02
+
+
+def test_a_growing_oscillation_is_reported_unstable():
+    from rcac_companion.transfer import _growing_error
+
+    t = np.linspace(0.0, 60.0, 6001)
+    steady = np.c_[0.1 * np.sin(t), 0.1 * np.cos(t), 0 * t]
+    assert _growing_error(t, steady, 10.0) == ""
+    growing = steady * np.exp(0.05 * t)[:, None]
+    assert _growing_error(t, growing, 10.0).startswith("unstable: tracking error growing")
+    tiny = growing * 1e-3  # below the 2 cm floor: noise, not instability
+    assert _growing_error(t, tiny, 10.0) == ""
+
+
+def test_learned_px4_holds_over_a_long_flight():
+    """Regression for the D-term finding (docs/transfer.md): with PX4's default rate D the
+    mapped roll loop grew an oscillation over 200 s; the mapping now sets D to its minimum."""
+    from rcac_companion.validate import build_controllers
+
+    sc = TargetScenario(load_mission("helix"), X500, duration_s=200.0)
+    controllers, mapped = build_controllers(sc, GainSet(learning_run("helix").gains))
+    assert mapped.values["MC_ROLLRATE_D"] == 0.0 and mapped.values["MPC_XY_VEL_D_ACC"] == 0.1
+    assert any(line.startswith("D terms set to their PX4 minimum") for line in mapped.report())
+    run = fly_target(sc, controllers["learned_px4"], 0)
+    assert run.stable, run.message
