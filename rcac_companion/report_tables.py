@@ -101,3 +101,28 @@ def print_params(mapped, params_file, json_file) -> None:
     for line in mapped.report():
         console.print(line)
     console.print(f"written: {params_file} and {json_file}")
+
+
+def print_tune(summary: dict) -> None:
+    """Leaderboard of a hyperparameter search."""
+    console = Console()
+    board = summary["leaderboard"]
+    table = Table(title=f"tune {summary['method']}, objective {summary['objective']}, "
+                  f"{', '.join(summary['missions'])}: best of {summary['points']} points")
+    table.add_column("rank", justify="right")
+    table.add_column("point", justify="right")
+    table.add_column("score", justify="right")
+    names = list(board[0]["values"]) if board else []
+    for name in names:
+        table.add_column(name, justify="right")
+    for rank, row in enumerate(board, 1):
+        table.add_row(str(rank), str(row["index"]), f"{row['score']:.4g}",
+                      *(f"{row['values'][n]:.4g}" for n in names))
+    console.print(table)
+    console.print(f"{summary['evaluated']} evaluated, {summary['reused']} reused from a previous "
+                  f"run, {summary['failed']} failed, {summary['seconds']:.1f} s on "
+                  f"{summary['executor']}")
+    if summary["best_hyperparameters"]:
+        console.print(f"best point written to {summary['best_hyperparameters']} "
+                      f"(rcac-companion learn --hyperparameters {summary['best_hyperparameters']})")
+    console.print(f"results: {summary['results']}")

@@ -1,0 +1,521 @@
+"""Hyperparameter search: which G_f, R_z, R_theta give good gains from one learning run.
+
+A *search space* (TOML) names a base hyperparameter set and the dimensions that vary:
+
+    base = "paper"                      # preset or path
+    [dimensions.r_theta_xy]
+    loops = ["x", "y"]
+    field = "r_theta"                   # r_theta | r_z | pole_scale
+    low = 1e1
+    high = 1e6
+    scale = "log"                       # log | linear
+    points = 6                          # levels for the grid method
+    [options]                           # fixed controller options (optional)
+    velocity_feedforward = false
+
+``pole_scale`` multiplies every pole of the loops' G_f (numerator unchanged).
+
+Objectives (lower is better; a failed run scores ``inf`` with its reason, never crashes):
+
+- ``source``: worst, over the missions and axes, of the learning run's RMS over its last
+  20 s divided by the threshold (waypoint 5 cm per axis; helix and others 10 cm per axis and
+  0.05 rad yaw). A score <= 1 meets every threshold.
+- ``transfer``: worst, over the missions, of the frozen learned gains mapped to PX4
+  parameters (matched, clamped) flown on the helix in the x500 target plant (60 s, seed 0),
+  horizontal RMS after 10 s over the PX4 baseline's on the same flight.
+
+Points are evaluated in chunks on an executor (serial, worker processes, or a Dask
+cluster's Client); each result is appended to ``results.jsonl`` as it arrives, keyed by
+the point, so a killed search resumes without redoing finished points. Evaluation is
+deterministic, so every executor gives the same leaderboard.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rcac_companion.config_fields import REQUIRED, Fields, read_toml
+from rcac_companion.controller import LOOPS
+from rcac_companion.errors import RcacError
+from rcac_companion.hyperparameters import (
+    Hyperparameters,
+    LoopHyperparameters,
+    load_hyperparameters,
+)
+
+FIELDS = ("r_theta", "r_z", "pole_scale")
+SCALES = ("log", "linear")
+METHODS = ("grid", "random", "de")
+OBJECTIVES = ("source", "transfer")
+THRESHOLDS = {"waypoint": {"x": 0.05, "y": 0.05, "z": 0.05}}
+DEFAULT_THRESHOLD = {"x": 0.10, "y": 0.10, "z": 0.10, "yaw": 0.05}
+FAILED = math.inf
+
+
+class SpaceError(RcacError, ValueError):
+    """A search space file is missing, malformed or empty."""
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """One varying hyperparameter (see the module docstring)."""
+
+    name: str
+    loops: tuple[str, ...]
+    field: str
+    low: float
+    high: float
+    scale: str = "log"
+    points: int = 5
+
+    def value(self, u: float) -> float:
+        """The value at ``u`` in [0, 1] of the range."""
+        if self.scale == "log":
+            lo, hi = math.log(self.low), math.log(self.high)
+            return float(math.exp(lo + u * (hi - lo)))
+        return float(self.low + u * (self.high - self.low))
+
+    def levels(self) -> list[float]:
+        return [self.value(u) for u in np.linspace(0.0, 1.0, self.points)]
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """Attributes: base hyperparameters, the dimensions, fixed controller options, source."""
+
+    base: Hyperparameters
+    dimensions: tuple[Dimension, ...]
+    options: dict
+    source: str
+
+    def hyperparameters(self, values: dict[str, float], name: str = "tuned") -> Hyperparameters:
+        """The base set with ``values`` (dimension name -> value) applied."""
+        loops = dict(self.base.loops)
+        for dim in self.dimensions:
+            v = values[dim.name]
+            for loop in dim.loops:
+                lp = loops[loop]
+                if dim.field == "r_theta":
+                    loops[loop] = dataclasses.replace(lp, r_theta=(v, v, v))
+                elif dim.field == "r_z":
+                    loops[loop] = dataclasses.replace(lp, r_z=v)
+                else:
+                    loops[loop] = _scale_poles(lp, v)
+        controller = dataclasses.replace(self.base.controller, **self.options)
+        return dataclasses.replace(self.base, name=name, source=f"tune of {self.source}",
+                                   description=f"found by rcac-companion tune in {self.source}",
+                                   loops=loops, controller=controller, p0_reading="r_theta")
+
+
+def _scale_poles(lp: LoopHyperparameters, factor: float) -> LoopHyperparameters:
+    poles = np.roots(lp.gf_den) * factor
+    den = np.real(np.poly(poles)) * lp.gf_den[0]
+    return dataclasses.replace(lp, gf_den=tuple(float(c) for c in den))
+
+
+def load_space(path: str | Path) -> SearchSpace:
+    """Load and validate a search space file; raises :class:`SpaceError`."""
+    path = Path(path)
+    top = Fields(read_toml(path, SpaceError), str(path), SpaceError)
+    base_name = top.string("base", "paper")
+    dims_f = top.table_of("dimensions", REQUIRED)
+    options_f = top.table_of("options")
+    top.finish()
+    try:
+        base = load_hyperparameters(base_name)
+    except RcacError as exc:
+        raise SpaceError(f"{path}: base: {exc}") from None
+    dims = []
+    for name in dims_f.table:
+        f = dims_f.table_of(name)
+        loops = f.raw("loops", REQUIRED)
+        if not isinstance(loops, list) or not loops or any(lp not in LOOPS for lp in loops):
+            raise SpaceError(f"{f.where}: loops: expected a list of {', '.join(LOOPS)}, "
+                             f"found {loops!r}")
+        field = f.string("field", REQUIRED, choices=FIELDS)
+        low = f.number("low", REQUIRED, positive=True)
+        high = f.number("high", REQUIRED, positive=True)
+        scale = f.string("scale", "log", choices=SCALES)
+        points = f.number("points", 5.0, minimum=2.0)
+        f.finish()
+        if not low < high:
+            raise SpaceError(f"{f.where}: empty range: low {low:g} must be below high {high:g}")
+        if points != int(points):
+            raise SpaceError(f"{f.where}: points: expected a whole number, found {points:g}")
+        dims.append(Dimension(name, tuple(loops), field, low, high, scale, int(points)))
+    dims_f.finish()
+    if not dims:
+        raise SpaceError(f"{path}: [dimensions] is empty: nothing to search")
+    options = {}
+    if options_f is not None:
+        for key in ("gravity_feedforward", "velocity_feedforward"):
+            value = options_f.boolean(key)
+            if value is not None:
+                options[key] = value
+        options_f.finish()
+    return SearchSpace(base, tuple(dims), options, str(path))
+
+
+def default_space_path() -> Path:
+    from importlib import resources
+
+    return Path(str(resources.files("rcac_companion") / "presets" / "space-default.toml"))
+
+
+# ---------------------------------------------------------------- evaluation (workers)
+@dataclass(frozen=True)
+class Task:
+    """What a worker needs to score points: plain, picklable data."""
+
+    space_path: str
+    missions: tuple[str, ...]
+    objective: str
+    duration_s: float = 100.0
+
+
+_CACHE: dict = {}
+
+
+def _space(task: Task) -> SearchSpace:
+    key = ("space", task.space_path)
+    if key not in _CACHE:
+        _CACHE[key] = load_space(task.space_path)
+    return _CACHE[key]
+
+
+def _baseline_rms(mission_name: str) -> float:
+    key = ("baseline", mission_name)
+    if key not in _CACHE:
+        from rcac_companion.missions import load_mission
+        from rcac_companion.transfer import (
+            ControllerKind,
+            TargetController,
+            TargetScenario,
+            fly_target,
+        )
+        from rcac_companion.validate import baseline_parameters
+        from sim.vehicles import X500
+
+        sc = TargetScenario(load_mission("helix"), X500, duration_s=60.0)
+        run = fly_target(sc, TargetController("baseline", ControllerKind.PX4,
+                                              baseline_parameters(sc)), 0)
+        _CACHE[key] = run.metrics()["horizontal"]
+    return _CACHE[key]
+
+
+def evaluate_point(task: Task, values: dict[str, float]) -> dict:
+    """Score one point; never raises for a bad point (failures score inf with a reason)."""
+    from rcac_companion.learn import ClosedLoop, simulate
+    from rcac_companion.missions import load_mission
+    from sim.vehicles import PAPER
+
+    started = time.perf_counter()
+    out: dict = {"values": values, "score": FAILED, "status": "ok", "reason": "", "rms": {}}
+    try:
+        hp = _space(task).hyperparameters(values)
+        worst = 0.0
+        for name in task.missions:
+            mission = load_mission(name)
+            run = simulate(ClosedLoop(mission, hp, PAPER), task.duration_s, chunks=1)
+            if run.status != "ok" or not np.all(np.isfinite(run.gains)):
+                raise _Failed(f"{name}: learning {run.message or 'ended with non-finite gains'}")
+            rms = run.rms_last(20.0)
+            out["rms"][name] = rms
+            if task.objective == "source":
+                limits = THRESHOLDS.get(mission.name, DEFAULT_THRESHOLD)
+                worst = max(worst, max(rms[a] / lim for a, lim in limits.items()))
+            else:
+                worst = max(worst, _transfer_score(run.gains, name))
+        out["score"] = float(worst)
+    except _Failed as exc:
+        out["status"], out["reason"] = "failed", str(exc)
+    except Exception as exc:  # a bad point must not stop the search
+        out["status"], out["reason"] = "failed", f"{type(exc).__name__}: {exc}"
+    out["seconds"] = time.perf_counter() - started
+    return out
+
+
+class _Failed(Exception):
+    pass
+
+
+def _transfer_score(gains: np.ndarray, mission_name: str) -> float:
+    from rcac_companion.missions import load_mission
+    from rcac_companion.px4_mapping import gains_to_px4
+    from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
+    from rcac_companion.validate import baseline_parameters
+    from sim.vehicles import X500
+
+    sc = TargetScenario(load_mission("helix"), X500, duration_s=60.0)
+    try:
+        mapped = gains_to_px4(gains, X500, clamp=True)
+    except RcacError as exc:
+        raise _Failed(f"{mission_name}: no PX4 mapping: {exc}") from None
+    run = fly_target(sc, TargetController("learned_px4", ControllerKind.PX4,
+                                          baseline_parameters(sc) | mapped.values), 0)
+    if not run.stable:
+        raise _Failed(f"{mission_name}: learned gains in the target: {run.message}")
+    return run.metrics()["horizontal"] / _baseline_rms("helix")
+
+
+def evaluate_chunk(task: Task, chunk: Sequence[dict[str, float]]) -> list[dict]:
+    """Score several points in one task (amortizes the per-task cost of Dask and pools)."""
+    return [evaluate_point(task, values) for values in chunk]
+
+
+# ---------------------------------------------------------------- points
+def point_key(values: dict[str, float]) -> str:
+    """A stable key of a point (12 significant digits)."""
+    return json.dumps({k: float(f"{v:.12g}") for k, v in sorted(values.items())})
+
+
+def grid_points(space: SearchSpace) -> list[dict[str, float]]:
+    import itertools
+
+    levels = [d.levels() for d in space.dimensions]
+    names = [d.name for d in space.dimensions]
+    return [dict(zip(names, combo)) for combo in itertools.product(*levels)]
+
+
+def random_points(space: SearchSpace, n: int, seed: int) -> list[dict[str, float]]:
+    """Latin hypercube sample (scipy.stats.qmc), seeded."""
+    from scipy.stats import qmc
+
+    u = qmc.LatinHypercube(d=len(space.dimensions), seed=seed).random(n)
+    return [{d.name: d.value(ui) for d, ui in zip(space.dimensions, row)} for row in u]
+
+
+# ---------------------------------------------------------------- executors
+class Executor:
+    """Runs chunks of points: ``map_chunks(task, chunks)`` yields results as they finish,
+    each as ``(chunk_index, results)``."""
+
+    def __init__(self, workers: int = 1, dask_address: str | None = None):
+        self.workers = workers
+        self.dask_address = dask_address
+        self._pool = None
+        self._client = None
+        if dask_address:
+            try:
+                from distributed import Client
+            except ImportError:
+                raise RcacError("Dask is not installed: pip install 'rcac-companion[dask]'") \
+                    from None
+            try:
+                self._client = Client(dask_address, timeout=5)
+            except (OSError, TimeoutError) as exc:
+                raise RcacError(f"cannot reach the Dask scheduler at {dask_address}: {exc}") \
+                    from None
+        elif workers > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(max_workers=workers)
+
+    @property
+    def label(self) -> str:
+        if self._client is not None:
+            return f"dask {self.dask_address}"
+        return f"{self.workers} worker process(es)" if self._pool else "serial"
+
+    def map_chunks(self, task: Task, chunks: list[list[dict]]) -> Iterable[tuple[int, list]]:
+        if self._client is not None:
+            from distributed import as_completed
+
+            futures = {self._client.submit(evaluate_chunk, task, c, pure=False): i
+                       for i, c in enumerate(chunks)}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+        elif self._pool is not None:
+            from concurrent.futures import as_completed
+
+            futures = {self._pool.submit(evaluate_chunk, task, c): i for i, c in enumerate(chunks)}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+        else:
+            for i, c in enumerate(chunks):
+                yield i, evaluate_chunk(task, c)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+        if self._client is not None:
+            self._client.close()
+
+
+# ---------------------------------------------------------------- the search
+@dataclass
+class SearchResult:
+    results: list[dict]          # every evaluated point, in point order
+    evaluated: int               # evaluated in this call
+    reused: int                  # taken from a previous run's results file
+    seconds: float
+
+    def leaderboard(self) -> list[dict]:
+        """Successful points, best first (ties by point order)."""
+        ok = [r for r in self.results if r["status"] == "ok"]
+        return sorted(ok, key=lambda r: (r["score"], r["index"]))
+
+    @property
+    def best(self) -> dict | None:
+        board = self.leaderboard()
+        return board[0] if board else None
+
+
+class ResultsFile:
+    """``results.jsonl``: one JSON object per evaluated point, appended as it finishes."""
+
+    def __init__(self, path: Path, resume: bool):
+        self.path = path
+        self.done: dict[str, dict] = {}
+        if path.exists():
+            if not resume:
+                raise RcacError(f"{path} exists: pass --resume to continue that search, or "
+                                "choose another --out")
+            for line in path.read_text().splitlines():
+                if not line.strip():
+                    continue
+                try:
+                    rec = json.loads(line)
+                    self.done[rec["key"]] = rec
+                except (json.JSONDecodeError, KeyError):
+                    # a line cut by a kill: that point is simply evaluated again
+                    continue
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(path, "a")
+
+    def append(self, rec: dict) -> None:
+        self._fh.write(json.dumps(rec) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def run_points(task: Task, points: list[dict], executor: Executor, results_file: ResultsFile,
+               chunk_size: int = 8, progress: Callable[[float, float], None] | None = None,
+               index_offset: int = 0) -> tuple[list[dict], int, int]:
+    """Score ``points`` (cached ones reused); returns (results in point order, new, reused)."""
+    out: list[dict | None] = [None] * len(points)
+    todo = []
+    for i, values in enumerate(points):
+        key = point_key(values)
+        if key in results_file.done:
+            rec = dict(results_file.done[key])
+            rec["index"] = index_offset + i
+            out[i] = rec
+        else:
+            todo.append(i)
+    reused = len(points) - len(todo)
+    chunks = [todo[j:j + chunk_size] for j in range(0, len(todo), chunk_size)]
+    best = min((r["score"] for r in out if r is not None), default=FAILED)
+    done = reused
+    for ci, results in executor.map_chunks(task, [[points[i] for i in c] for c in chunks]):
+        for i, res in zip(chunks[ci], results):
+            rec = res | {"index": index_offset + i, "key": point_key(points[i])}
+            results_file.append(rec)
+            results_file.done[rec["key"]] = rec
+            out[i] = rec
+            best = min(best, rec["score"])
+            done += 1
+        if progress is not None:
+            progress(done / max(1, len(points)), best)
+    return out, len(todo), reused
+
+
+def search(space_path: str, missions: Sequence[str], method: str, budget: int | None,
+           objective: str, executor: Executor, out_dir: Path, resume: bool = False,
+           seed: int = 0, progress=None, chunk_size: int = 8) -> SearchResult:
+    """Run a search; results stream to ``out_dir/results.jsonl``."""
+    if method not in METHODS:
+        raise RcacError(f"unknown method {method!r}; choices: {', '.join(METHODS)}")
+    if objective not in OBJECTIVES:
+        raise RcacError(f"unknown objective {objective!r}; choices: {', '.join(OBJECTIVES)}")
+    if budget is not None and budget <= 0:
+        raise RcacError(f"budget must be at least 1, got {budget}")
+    space = load_space(space_path)
+    task = Task(str(space_path), tuple(missions), objective)
+    results_file = ResultsFile(Path(out_dir) / "results.jsonl", resume)
+    started = time.perf_counter()
+    try:
+        if method == "grid":
+            points = grid_points(space)
+            if budget is not None:
+                points = points[:budget]
+            results, new, reused = run_points(task, points, executor, results_file, chunk_size,
+                                              progress)
+        elif method == "random":
+            points = random_points(space, budget or 100, seed)
+            results, new, reused = run_points(task, points, executor, results_file, chunk_size,
+                                              progress)
+        else:
+            results, new, reused = _differential_evolution(space, task, budget or 300, seed,
+                                                           executor, results_file, progress,
+                                                           chunk_size)
+    finally:
+        results_file.close()
+    return SearchResult(results, new, reused, time.perf_counter() - started)
+
+
+def _differential_evolution(space, task, budget, seed, executor, results_file, progress,
+                            chunk_size):
+    """scipy.optimize.differential_evolution on the unit cube; each generation's population
+    is scored through the executor (``workers=`` takes a map-like callable)."""
+    from scipy.optimize import differential_evolution
+
+    d = len(space.dimensions)
+    popsize = 8
+    per_gen = popsize * d
+    maxiter = max(1, budget // per_gen - 1)
+    collected: list[dict] = []
+    counts = {"new": 0, "reused": 0}
+
+    def values_of(u) -> dict[str, float]:
+        return {dim.name: dim.value(float(np.clip(ui, 0.0, 1.0)))
+                for dim, ui in zip(space.dimensions, u)}
+
+    def mapper(func, population):
+        pts = [values_of(u) for u in population]
+        res, new, reused = run_points(task, pts, executor, results_file, chunk_size,
+                                      index_offset=len(collected))
+        counts["new"] += new
+        counts["reused"] += reused
+        collected.extend(res)
+        if progress is not None:
+            progress(min(1.0, len(collected) / budget),
+                     min((r["score"] for r in collected), default=FAILED))
+        return [r["score"] if math.isfinite(r["score"]) else 1e6 for r in res]
+
+    differential_evolution(_never_called, [(0.0, 1.0)] * d, maxiter=maxiter, popsize=popsize,
+                           seed=seed, workers=mapper, updating="deferred", polish=False,
+                           tol=0.0, init="latinhypercube")
+    return collected, counts["new"], counts["reused"]
+
+
+def _never_called(u):  # pragma: no cover - DE calls our mapper instead
+    raise AssertionError("differential_evolution must use the mapper")
+
+
+def write_best(result: SearchResult, space_path: str, path: Path) -> Path | None:
+    """Write the best point as a hyperparameter file that ``learn --hyperparameters`` takes."""
+    import tomli_w
+
+    best = result.best
+    if best is None:
+        return None
+    hp = load_space(space_path).hyperparameters(best["values"], name="tuned")
+    doc = hp.as_dict()
+    doc.pop("source")
+    for loop in doc["loops"].values():
+        loop["r_theta"] = list(loop["r_theta"])
+    header = (f"# Best point of rcac-companion tune (score {best['score']:.4g}).\n"
+              f"# values: {json.dumps(best['values'])}\n")
+    path.write_text(header + tomli_w.dumps(doc))
+    return path
