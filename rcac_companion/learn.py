@@ -23,6 +23,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC
+from functools import cached_property
 
 import numpy as np
 from numba import njit
@@ -70,8 +71,8 @@ HIST_SIZE = 1 + BODY_SIZE + OUT_SIZE
 STAGE_SIZE = 30      # per loop: Phi_f (3), u_f, z
 
 STATUS_OK, STATUS_NONFINITE, STATUS_OUT_OF_BOUNDS = 0, 1, 2
-POSITION_BOUND_M = 1.0e4
-RATE_BOUND_RAD_S = 1.0e4
+POSITION_BOUND_M = 1.0e3   # a learning run this far off, or spinning this fast, is lost:
+RATE_BOUND_RAD_S = 1.0e2   # stopping early keeps diverging runs cheap (they cost most in tune)
 
 
 @njit(cache=True)
@@ -383,7 +384,12 @@ class ClosedLoop:
         return self.fixed_gains is None
 
     def args(self) -> tuple:
-        """Arguments after ``(t, x, dx, out)`` of :func:`closed_loop_rhs`, minus ``work``."""
+        """Arguments after ``(t, x, dx, out)`` of :func:`closed_loop_rhs`, minus ``work``
+        (built once per closed loop; the arrays are read, never written)."""
+        return self._args
+
+    @cached_property
+    def _args(self) -> tuple:
         fa, fb, fc, orders, r_z, r_theta = filter_arrays(self.hyperparameters)
         offs = np.empty(6, dtype=np.int64)
         o = RCAC_START
@@ -556,7 +562,7 @@ def simulate(
         progress: called with the fraction done after each chunk.
         chunks: number of pieces the run is cut into for ``progress``.
 
-    A run that produces non-finite numbers, leaves the bounds (1e4 m, 1e4 rad/s) or whose
+    A run that produces non-finite numbers, leaves the bounds (1e3 m, 100 rad/s) or whose
     adaptive step collapses stops there with ``status == "diverged"``; :func:`require_ok`
     turns that into an error.
     """

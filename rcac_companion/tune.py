@@ -211,10 +211,18 @@ def _baseline_rms(mission_name: str) -> float:
     return _CACHE[key]
 
 
+def _mission(name: str):
+    key = ("mission", name)
+    if key not in _CACHE:
+        from rcac_companion.missions import load_mission
+
+        _CACHE[key] = load_mission(name)
+    return _CACHE[key]
+
+
 def evaluate_point(task: Task, values: dict[str, float]) -> dict:
     """Score one point; never raises for a bad point (failures score inf with a reason)."""
     from rcac_companion.learn import ClosedLoop, simulate
-    from rcac_companion.missions import load_mission
     from sim.vehicles import PAPER
 
     started = time.perf_counter()
@@ -223,7 +231,7 @@ def evaluate_point(task: Task, values: dict[str, float]) -> dict:
         hp = _space(task).hyperparameters(values)
         worst = 0.0
         for name in task.missions:
-            mission = load_mission(name)
+            mission = _mission(name)
             run = simulate(ClosedLoop(mission, hp, PAPER), task.duration_s, chunks=1)
             if run.status != "ok" or not np.all(np.isfinite(run.gains)):
                 raise _Failed(f"{name}: learning {run.message or 'ended with non-finite gains'}")
