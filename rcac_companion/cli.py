@@ -120,9 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
                       "evolution, scipy)")
     tune.add_argument("--budget", type=_positive_int, default=None, metavar="N",
                       help="points to evaluate (grid: first N; random: 100; de: 300)")
-    tune.add_argument("--objective", choices=("source", "transfer"), default="source",
+    tune.add_argument("--objective", choices=("source", "transfer", "combined"),
+                      default="source",
                       help="source: learning-run RMS vs thresholds; transfer: learned gains "
-                      "as PX4 parameters in the target over the baseline")
+                      "as PX4 parameters in the target over the baseline; combined: both "
+                      "(<= 1 meets the thresholds and transfers within 1.3x)")
     tune.add_argument("--workers", type=_positive_int, default=None, metavar="K",
                       help="worker processes (default: all cores)")
     tune.add_argument("--dask", default=None, metavar="ADDRESS",

@@ -23,6 +23,9 @@ Objectives (lower is better; a failed run scores ``inf`` with its reason, never 
 - ``transfer``: worst, over the missions, of the frozen learned gains mapped to PX4
   parameters (matched, clamped) flown on the helix in the x500 target plant (60 s, seed 0),
   horizontal RMS after 10 s over the PX4 baseline's on the same flight.
+- ``combined``: the larger of the source score and the transfer ratio / 1.3; a score <= 1
+  meets the learning thresholds *and* transfers as PX4 parameters within 1.3x of the
+  baseline.
 
 Points are evaluated in chunks on an executor (serial, worker processes, or a Dask
 cluster's Client); each result is appended to ``results.jsonl`` as it arrives, keyed by
@@ -54,7 +57,8 @@ from rcac_companion.hyperparameters import (
 FIELDS = ("r_theta", "r_z", "pole_scale")
 SCALES = ("log", "linear")
 METHODS = ("grid", "random", "de")
-OBJECTIVES = ("source", "transfer")
+OBJECTIVES = ("source", "transfer", "combined")
+TRANSFER_TARGET = 1.3  # learned_px4 within 1.3x of the PX4 baseline's horizontal RMS
 THRESHOLDS = {"waypoint": {"x": 0.05, "y": 0.05, "z": 0.05}}
 DEFAULT_THRESHOLD = {"x": 0.10, "y": 0.10, "z": 0.10, "yaw": 0.05}
 FAILED = math.inf
@@ -237,11 +241,17 @@ def evaluate_point(task: Task, values: dict[str, float]) -> dict:
                 raise _Failed(f"{name}: learning {run.message or 'ended with non-finite gains'}")
             rms = run.rms_last(20.0)
             out["rms"][name] = rms
+            limits = THRESHOLDS.get(mission.name, DEFAULT_THRESHOLD)
+            source = max(rms[a] / lim for a, lim in limits.items())
             if task.objective == "source":
-                limits = THRESHOLDS.get(mission.name, DEFAULT_THRESHOLD)
-                worst = max(worst, max(rms[a] / lim for a, lim in limits.items()))
+                worst = max(worst, source)
+                continue
+            ratio = _transfer_score(run.gains, name)
+            out.setdefault("transfer_ratio", {})[name] = ratio
+            if task.objective == "transfer":
+                worst = max(worst, ratio)
             else:
-                worst = max(worst, _transfer_score(run.gains, name))
+                worst = max(worst, source, ratio / TRANSFER_TARGET)
         out["score"] = float(worst)
     except _Failed as exc:
         out["status"], out["reason"] = "failed", str(exc)

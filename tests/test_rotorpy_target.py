@@ -52,7 +52,8 @@ def test_rotorpy_hovers_with_x500_numbers():
 @pytest.mark.slow
 def test_the_papers_result_holds_in_rotorpy():
     """Helix on the x500 in RotorPy (20 s, scored after 10 s, one seed): degraded >= 1.5x the
-    baseline; the learned law stable and within 1.3x; learned-as-PX4 stable."""
+    baseline; the learned gains, as PX4 parameters and with the paper's law, stable and
+    within 1.3x."""
     from rcac_companion.rotorpy_target import fly_rotorpy
     from rcac_companion.validate import compare
 
@@ -62,4 +63,4 @@ def test_the_papers_result_holds_in_rotorpy():
     assert all(cmp.stable(label) for label in cmp.runs)
     assert cmp.ratio_to_baseline("degraded") >= 1.5
     assert cmp.ratio_to_baseline("learned_ppi") <= 1.3
-    assert cmp.ratio_to_baseline("learned_px4") < 1.6
+    assert cmp.ratio_to_baseline("learned_px4") <= 1.3

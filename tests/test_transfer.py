@@ -30,11 +30,11 @@ def test_learned_law_transfers_within_1_3x_of_the_baseline(helix_comparison):
     assert helix_comparison.ratio_to_baseline("learned_ppi") <= 1.3
 
 
-def test_learned_gains_as_px4_parameters_are_stable(helix_comparison):
-    """Within PX4's ranges (compensated clamping) the learned gains fly stably; the ratio is
-    reported (docs/transfer.md), not asserted below 1.3x: see the note there."""
+def test_learned_gains_as_px4_parameters_transfer_within_1_3x(helix_comparison):
+    """Mapped (matched) and brought into PX4's ranges, the learned gains fly stably through
+    the PX4-like cascade within 1.3x of the baseline (0.50x measured, docs/transfer.md)."""
     assert helix_comparison.stable("learned_px4")
-    assert helix_comparison.ratio_to_baseline("learned_px4") < 1.6
+    assert helix_comparison.ratio_to_baseline("learned_px4") <= 1.3
 
 
 def test_json_has_the_documented_shape(helix_comparison):
