@@ -277,11 +277,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
     workers = args.workers or os.cpu_count() or 1
     executor = Executor(workers, args.dask)
     try:
-        bar = {"best": float("inf")}
         with progress_bar(f"tune ({args.method}, {executor.label})") as advance:
             def progress(fraction, best):
-                bar["best"] = best
-                advance(fraction)
+                advance(fraction, f"best {best:.4g}" if best < float("inf") else "")
 
             result = search(space_path, missions, args.method, args.budget, args.objective,
                             executor, out, resume=args.resume, seed=args.seed,

@@ -10,15 +10,21 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 
 @contextmanager
-def progress_bar(description: str, enabled: bool = True) -> Iterator[Callable[[float], None]]:
-    """Yield ``advance(fraction)``, which moves the bar to ``fraction`` (0..1) of the work."""
+def progress_bar(description: str, enabled: bool = True
+                 ) -> Iterator[Callable[..., None]]:
+    """Yield ``advance(fraction, note="")``, which moves the bar to ``fraction`` (0..1) of the
+    work and shows ``note`` after it (e.g. the best value so far)."""
     console = Console(stderr=True)
     if not (enabled and console.is_terminal):
-        yield lambda fraction: None
+        yield lambda fraction, note="": None
         return
     with Progress(
         TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-        TimeElapsedColumn(), console=console, transient=True,
+        TimeElapsedColumn(), TextColumn("{task.fields[note]}"), console=console, transient=True,
     ) as bar:
-        task = bar.add_task(description, total=1.0)
-        yield lambda fraction: bar.update(task, completed=fraction)
+        task = bar.add_task(description, total=1.0, note="")
+
+        def advance(fraction: float, note: str = "") -> None:
+            bar.update(task, completed=fraction, note=note)
+
+        yield advance
