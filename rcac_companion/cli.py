@@ -26,14 +26,26 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"rcac-companion: error: {message} (see {self.prog} --help)\n")
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
-    return value
+def _number(kind: type, minimum: float, inclusive: bool, what: str, bound: str):
+    """An argparse type: a finite ``kind`` above (or at, if ``inclusive``) ``minimum``;
+    ``what`` and ``bound`` word the two errors."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        if not (math.isfinite(value) and (value >= minimum if inclusive else value > minimum)):
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_seconds = _number(float, 0.0, False, "a number of seconds",
+                            "a positive number of seconds")
+_non_negative_seconds = _number(float, 0.0, True, "a number", "a non-negative number")
+_positive_int = _number(int, 1, True, "a whole number", "at least 1")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -159,26 +171,6 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--json", action="store_true", help="print the parameters as JSON")
     export.set_defaults(func=cmd_params_export)
     return parser
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
-def _non_negative_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}")
-    return value
 
 
 def _vehicle(name: str):

@@ -30,8 +30,9 @@ from rcac_companion.transfer import (
     TargetRun,
     TargetScenario,
     _growing_error,
+    controller_arrays,
 )
-from sim.px4_autopilot import S_SIZE, parameter_vector, px4_update
+from sim.px4_autopilot import S_SIZE, px4_update
 from sim.rotations import quat_to_rotation, rotation_to_euler321
 from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, biquad, perturb_quaternion
 from sim.vehicles import VehicleProfile
@@ -90,10 +91,6 @@ def rotorpy_params(vehicle: VehicleProfile) -> dict:
 
 def fly_rotorpy(scenario: TargetScenario, controller: TargetController, seed: int) -> TargetRun:
     """Fly ``controller`` on ``scenario`` in RotorPy; same outputs as ``fly_target``."""
-    import dataclasses
-
-    from rcac_companion.controller import ControllerOptions
-
     Multirotor = require_rotorpy()
     env, vehicle = scenario.environment, scenario.vehicle
     r = vehicle.rotors
@@ -110,17 +107,9 @@ def fly_rotorpy(scenario: TargetScenario, controller: TargetController, seed: in
     quad = Multirotor(rotorpy_params(vehicle), initial_state=state,
                       control_abstraction="cmd_motor_speeds", aero=True)
     mixer = r.normalized_mixer()
-    if controller.kind is ControllerKind.PX4:
-        prm = parameter_vector(controller.px4_parameters or {})
-        gains, opts = np.zeros((6, 3)), ControllerOptions().as_array()
-    else:
-        prm = parameter_vector({})
-        gains = np.ascontiguousarray(controller.gains, dtype=np.float64).reshape(6, 3)
-        options = controller.options
-        if scenario.feedforward:
-            options = dataclasses.replace(options, velocity_feedforward=True)
-        opts = options.as_array()
-    rotor_from_wrench = np.linalg.pinv(r.effectiveness())
+    prm, gains, opts = controller_arrays(controller, scenario.feedforward)
+    effectiveness = r.effectiveness()
+    rotor_from_wrench = np.linalg.pinv(effectiveness)
     mem = np.zeros(S_SIZE if controller.kind is ControllerKind.PX4 else M_SIZE)
     u = np.zeros(r.count)
     meas, ref = np.empty(13), np.empty(7)
@@ -153,7 +142,7 @@ def fly_rotorpy(scenario: TargetScenario, controller: TargetController, seed: in
         rot = quat_to_rotation(*true[6:10])
         euler = rotation_to_euler321(rot[0], rot[3], rot[6], rot[7], rot[8])
         f = r.thrust_coefficient * state["rotor_speeds"] ** 2
-        wrench = r.effectiveness() @ f
+        wrench = effectiveness @ f
         rec[rows] = (t, *true[0:3], *true[3:6], *euler, rn, re, rd, mission.yaw_rad, *wrench)
         rows += 1
         state = quad.step(state, {"cmd_motor_speeds": w_cmd}, dt)

@@ -18,6 +18,7 @@ quarter and above 2 cm).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -211,6 +212,20 @@ def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, pl
     return STATUS_OK, nsteps, row
 
 
+def controller_arrays(controller: TargetController, feedforward: bool):
+    """``(px4 parameter vector, (6, 3) gains, law options)`` for the compiled controllers; the
+    unused half is filled with PX4 defaults or zeros. ``feedforward`` turns on the law's
+    velocity feed-forward (PX4 gets the velocity through the setpoint instead)."""
+    if controller.kind is ControllerKind.PX4:
+        return (parameter_vector(controller.px4_parameters or {}), np.zeros((6, 3)),
+                ControllerOptions().as_array())
+    options = controller.options
+    if feedforward and not options.velocity_feedforward:
+        options = dataclasses.replace(options, velocity_feedforward=True)
+    gains = np.ascontiguousarray(controller.gains, dtype=np.float64).reshape(6, 3)
+    return parameter_vector({}), gains, options.as_array()
+
+
 GROWTH_RATIO = 1.5
 GROWTH_FLOOR_M = 0.02
 
@@ -243,19 +258,7 @@ def fly_target(scenario: TargetScenario, controller: TargetController, seed: int
     wind = wind_series(env.wind, nsteps, h, rng)
     gyro_coef = env.sensors.gyro_filter(env.rate_loop_hz)
     mixer = vehicle.rotors.normalized_mixer()
-    if controller.kind is ControllerKind.PX4:
-        prm = parameter_vector(controller.px4_parameters or {})
-        gains = np.zeros((6, 3))
-        opts = ControllerOptions().as_array()
-    else:
-        prm = parameter_vector({})
-        gains = np.ascontiguousarray(controller.gains, dtype=np.float64).reshape(6, 3)
-        options = controller.options
-        if scenario.feedforward and not options.velocity_feedforward:
-            import dataclasses
-
-            options = dataclasses.replace(options, velocity_feedforward=True)
-        opts = options.as_array()
+    prm, gains, opts = controller_arrays(controller, scenario.feedforward)
     rotor_from_wrench = np.linalg.pinv(vehicle.rotors.effectiveness())
     record_every = max(1, int(round(env.physics_hz / RECORD_HZ)))
     rec = np.empty((nsteps // record_every + 1, R_SIZE))
