@@ -227,7 +227,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.settle >= args.duration:
         raise RcacError(f"--settle {args.settle:g} s must be shorter than --duration "
                         f"{args.duration:g} s")
-    scenario = TargetScenario(mission, vehicle, env, args.duration, args.feedforward, args.settle)
+    try:
+        scenario = TargetScenario(mission, vehicle, env, args.duration, args.feedforward,
+                                  args.settle)
+    except ValueError as exc:
+        raise RcacError(f"--duration: {exc}") from None
     with progress_bar(f"validate {mission.name} on {vehicle.name}") as advance:
         cmp = compare(scenario, gains, args.seeds, mapping, progress=advance,
                       **({"fly": fly} if fly else {}))
@@ -352,6 +356,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
     duration = mission.duration_s if args.duration is None else args.duration
     if args.step > duration:
         raise RcacError(f"--step {args.step:g} s is longer than the run ({duration:g} s)")
+    from rcac_companion.learn import MAX_DURATION_S
+
+    if duration > MAX_DURATION_S:
+        raise RcacError(f"--duration {duration:g} s: at most {MAX_DURATION_S:g} s")
 
     started = time.perf_counter()
     with progress_bar(f"learning {mission.name}, {duration:g} s", enabled=True) as advance:
@@ -403,6 +411,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rcac-companion: error: {exc}", file=sys.stderr)
         return EXIT_FAILURE
     except BrokenPipeError:  # e.g. piped into head
+        return EXIT_FAILURE
+    except MemoryError:
+        print("rcac-companion: error: out of memory (a shorter run or fewer seeds will fit)",
+              file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
         print("rcac-companion: interrupted", file=sys.stderr)

@@ -526,6 +526,9 @@ class Run:
         return {loop: [float(v) for v in self.gains[i]] for i, loop in enumerate(LOOPS)}
 
 
+MAX_DURATION_S = 86400.0
+"""Longest run :func:`simulate` accepts [s]; its record must fit in memory."""
+
 INTEGRATORS = ("dopri5", "rk4")
 """``dopri5``: adaptive Dormand-Prince 5(4) (default; fewest evaluations for a given accuracy,
 see docs/learning.md); ``rk4``: classic fixed-step Runge-Kutta."""
@@ -568,6 +571,9 @@ def simulate(
     """
     if not (math.isfinite(duration_s) and duration_s > 0.0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration_s!r}")
+    if duration_s > MAX_DURATION_S:
+        raise ValueError(f"duration must be at most {MAX_DURATION_S:g} s (a day of flight), "
+                         f"got {duration_s:g} s")
     if not (math.isfinite(step_s) and 0.0 < step_s <= duration_s):
         raise ValueError(f"step must be positive and at most the duration, got {step_s!r}")
     if integrator not in INTEGRATORS:
@@ -633,7 +639,7 @@ def _run_dopri5(loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step
     if not (rtol > 0.0 and atol > 0.0 and max_step_s > 0.0):
         raise ValueError("rtol, atol and max_step_s must be positive")
     args = loop.args()
-    capacity = int(duration_s / max_step_s) + 1024
+    capacity = min(int(duration_s / max_step_s) + 1024, 1 << 16)  # grows when full
     hist = np.empty((capacity, HIST_SIZE))
     stages = np.empty((capacity if record_stages else 0, 6, STAGE_SIZE))
     stage_h = np.empty(capacity if record_stages else 0)

@@ -43,6 +43,7 @@ from sim.target_plant import (
 from sim.vehicles import VehicleProfile
 from sim.wind import wind_series
 
+MAX_FLIGHT_S = 3600.0  # noise, wind and record of a flight are held in memory
 ERROR_BOUND_M = 20.0
 TILT_BOUND_RAD = math.radians(89.0)
 RECORD_HZ = 100.0
@@ -95,6 +96,14 @@ class TargetScenario:
     duration_s: float = 60.0
     feedforward: bool = False
     settle_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration_s) and 0.0 < self.duration_s <= MAX_FLIGHT_S):
+            raise ValueError(f"flight duration must be in (0, {MAX_FLIGHT_S:g}] s, got "
+                             f"{self.duration_s!r}")
+        if not 0.0 <= self.settle_s < self.duration_s:
+            raise ValueError(f"settle_s must be in [0, duration) = [0, {self.duration_s:g}), "
+                             f"got {self.settle_s!r}")
 
 
 @dataclass

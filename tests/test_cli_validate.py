@@ -81,6 +81,12 @@ def test_params_export_refuses_out_of_range_then_clamps_with_report(gains_file, 
     assert doc["clamped"] and json.loads(prefix.with_suffix(".json").read_text()) == doc
 
 
+def test_too_long_flight_is_refused_before_any_work(gains_file, capsys):
+    assert main(["validate", str(gains_file), "--duration", "1e9"]) == 1
+    err = capsys.readouterr().err
+    assert "flight duration must be in (0, 3600] s" in err and err.count("\n") == 1
+
+
 def test_unknown_mapping_and_bad_seeds(gains_file, capsys):
     assert main(["validate", str(gains_file), "--mapping", "magic"]) == 1
     assert "unknown mapping 'magic'; choices: matched" in capsys.readouterr().err
