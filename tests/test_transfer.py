@@ -47,7 +47,7 @@ def test_json_has_the_documented_shape(helix_comparison):
 
 
 def test_same_seed_same_flight_and_seeds_differ():
-    sc = TargetScenario(load_mission("helix"), X500, duration_s=5.0)
+    sc = TargetScenario(load_mission("helix"), X500, duration_s=5.0, settle_s=1.0)
     ctrl = TargetController("ppi", ControllerKind.PPI, gains=learning_run("helix").gains)
     a, b, c = fly_target(sc, ctrl, 1), fly_target(sc, ctrl, 1), fly_target(sc, ctrl, 2)
     np.testing.assert_array_equal(a.position, b.position)
