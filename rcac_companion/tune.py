@@ -460,6 +460,7 @@ def search(space_path: str, missions: Sequence[str], method: str, budget: int | 
         raise RcacError(f"budget must be at least 1, got {budget}")
     space = load_space(space_path)
     task = Task(str(space_path), tuple(missions), objective)
+    _check_identity(Path(out_dir), space_path, missions, objective, resume)
     results_file = ResultsFile(Path(out_dir) / "results.jsonl", resume)
     started = time.perf_counter()
     try:
@@ -480,6 +481,30 @@ def search(space_path: str, missions: Sequence[str], method: str, budget: int | 
     finally:
         results_file.close()
     return SearchResult(results, new, reused, time.perf_counter() - started)
+
+
+def _check_identity(out_dir: Path, space_path: str, missions, objective: str,
+                    resume: bool) -> None:
+    """Results are reusable only by the same search: same space file content, missions and
+    objective (``search.json`` beside ``results.jsonl`` records them)."""
+    import hashlib
+
+    identity = {
+        "space_sha256": hashlib.sha256(Path(space_path).read_bytes()).hexdigest(),
+        "missions": list(missions),
+        "objective": objective,
+    }
+    path = out_dir / "search.json"
+    if resume and path.exists():
+        before = json.loads(path.read_text())
+        changed = [k for k in identity if before.get(k) != identity[k]]
+        if changed:
+            raise RcacError(f"{out_dir} holds a different search ({', '.join(changed)} "
+                            "changed): its results cannot be reused; choose another --out")
+        return
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if not (out_dir / "results.jsonl").exists() or resume:
+        path.write_text(json.dumps(identity, indent=2))
 
 
 def _differential_evolution(space, task, budget, seed, executor, results_file, progress,

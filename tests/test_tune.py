@@ -173,6 +173,17 @@ def test_existing_results_need_resume(tmp_path):
     assert (again.reused, again.evaluated) == (2, 1)
 
 
+def test_resume_refuses_results_of_another_search(tmp_path):
+    out = tmp_path / "t"
+    search(small_space(tmp_path), ["waypoint"], "grid", 2, "source", Executor(1), out)
+    with pytest.raises(RcacError, match=r"holds a different search \(objective changed\)"):
+        search(small_space(tmp_path), ["waypoint"], "grid", 2, "transfer", Executor(1), out,
+               resume=True)
+    with pytest.raises(RcacError, match=r"missions changed"):
+        search(small_space(tmp_path), ["helix"], "grid", 2, "source", Executor(1), out,
+               resume=True)
+
+
 @pytest.mark.parametrize("text, match", [
     ("[dimensions.a]\nloops=['x']\nfield='r_theta'\nlow=10\nhigh=10", "empty range"),
     ("[dimensions.a]\nloops=['q']\nfield='r_theta'\nlow=1\nhigh=10", "loops: expected a list"),
