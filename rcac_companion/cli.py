@@ -173,6 +173,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _writable_folder(path: Path) -> None:
+    """Check now, creating nothing, that ``path`` can become a folder we write into, so that
+    a bad output path fails before the work rather than after it."""
+    probe = Path(path)
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise RcacError(f"{path}: {probe} exists and is not a folder")
+    import os
+
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise RcacError(f"{path}: {probe} is not writable")
+
+
 def _vehicle(name: str):
     from sim.vehicles import get_vehicle
 
@@ -232,10 +246,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
                                   args.settle)
     except ValueError as exc:
         raise RcacError(f"--duration: {exc}") from None
+    out = args.out or logs_dir() / f"validate-{mission.name}"
+    _writable_folder(out)
     with progress_bar(f"validate {mission.name} on {vehicle.name}") as advance:
         cmp = compare(scenario, gains, args.seeds, mapping, progress=advance,
                       **({"fly": fly} if fly else {}))
-    out = args.out or logs_dir() / f"validate-{mission.name}"
     out.mkdir(parents=True, exist_ok=True)
     doc = cmp.as_json() | {"gains_file": str(args.gains or _gains_path(None)),
                            "target": args.target}
@@ -320,15 +335,24 @@ def cmd_params_export(args: argparse.Namespace) -> int:
     mapped = gains_to_px4(gains.values, vehicle, Mapping.parse(args.mapping), args.xy,
                           clamp=args.clamp)
     prefix = args.out or logs_dir() / "params" / vehicle.name
-    prefix.parent.mkdir(parents=True, exist_ok=True)
+    _writable_folder(prefix.parent)
     params_file = prefix.with_suffix(".params")
     json_file = prefix.with_suffix(".json")
-    write_qgc_params(mapped.values, params_file, vehicle.name,
-                     f"from {path}, mapping {mapped.mapping.value}, x/y {mapped.xy_policy}")
     doc = {"vehicle": vehicle.name, "mapping": mapped.mapping.value, "xy_policy": mapped.xy_policy,
            "gains_file": str(path), "parameters": mapped.values, "report": mapped.report(),
            "clamped": list(mapped.clamped)}
-    json_file.write_text(json.dumps(doc, indent=2))
+    params_file.parent.mkdir(parents=True, exist_ok=True)
+    # both files or neither: write next to them, then rename
+    tmp_params, tmp_json = (p.with_name(f".{p.name}.tmp") for p in (params_file, json_file))
+    try:
+        write_qgc_params(mapped.values, tmp_params, vehicle.name,
+                         f"from {path}, mapping {mapped.mapping.value}, x/y {mapped.xy_policy}")
+        tmp_json.write_text(json.dumps(doc, indent=2))
+        tmp_params.replace(params_file)
+        tmp_json.replace(json_file)
+    finally:
+        tmp_params.unlink(missing_ok=True)
+        tmp_json.unlink(missing_ok=True)
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
@@ -361,20 +385,23 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if duration > MAX_DURATION_S:
         raise RcacError(f"--duration {duration:g} s: at most {MAX_DURATION_S:g} s")
 
+    out = args.out if args.out is not None else default_gains_path()
+    plot_dir = None if args.no_plots else (args.plots or default_learning_plots_dir(mission.name))
+    _writable_folder(out.parent)  # fail before the work, not after it
+    if plot_dir is not None:
+        _writable_folder(plot_dir)
     started = time.perf_counter()
     with progress_bar(f"learning {mission.name}, {duration:g} s", enabled=True) as advance:
         run, gains = learn_gains(mission, hp, vehicle, duration, args.step, progress=advance,
                                  integrator=args.integrator)
     compute_s = time.perf_counter() - started
 
-    out = args.out if args.out is not None else default_gains_path()
-    save_gains(gains, out)
     plots: list[Path] = []
-    if not args.no_plots:
+    if plot_dir is not None:
         from rcac_companion.learning_plots import write_learning_plots
 
-        plot_dir = args.plots or default_learning_plots_dir(mission.name)
         plots = write_learning_plots(run, plot_dir, title=f"learning, {mission.name}")
+    save_gains(gains, out)
 
     rms = run.rms_last(RMS_WINDOW_S)
     summary = {
@@ -411,6 +438,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rcac-companion: error: {exc}", file=sys.stderr)
         return EXIT_FAILURE
     except BrokenPipeError:  # e.g. piped into head
+        return EXIT_FAILURE
+    except OSError as exc:  # an output path that cannot be written, a disk that is full
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"rcac-companion: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_FAILURE
     except MemoryError:
         print("rcac-companion: error: out of memory (a shorter run or fewer seeds will fit)",

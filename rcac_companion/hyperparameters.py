@@ -25,6 +25,9 @@ import numpy as np
 from rcac_companion.config_fields import REQUIRED, Fields, read_toml
 from rcac_companion.controller import LOOPS, ControllerOptions, ThrustMode
 from rcac_companion.errors import HyperparameterError
+
+__all__ = ["HyperparameterError", "Hyperparameters", "LoopHyperparameters", "PRESETS",
+           "controller_options", "filter_arrays", "load_hyperparameters", "preset_path"]
 from rcac_companion.rcac import realize_filter
 
 PRESETS = ("default", "paper", "paper-literal")
@@ -129,6 +132,12 @@ def _read_controller(f: Fields | None) -> ControllerOptions:
         return ControllerOptions(**kwargs)
     except ValueError as exc:
         raise f.error(f"{f.where}: {exc}") from None
+
+
+def controller_options(table: dict, where: str) -> ControllerOptions:
+    """:class:`ControllerOptions` from a plain table (a hyperparameter file's
+    ``[controller]``, or the same table in a gains file's provenance)."""
+    return _read_controller(Fields(table, where, HyperparameterError))
 
 
 def preset_path(name: str) -> Path:

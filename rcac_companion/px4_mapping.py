@@ -262,8 +262,8 @@ def px4_to_gains(values: dict[str, float], vehicle: VehicleProfile,
     out = np.empty((6, 3))
     rows = []
     for names, unit, loop in zip(_PAIRS, _units(vehicle), ("xy", "z", "roll", "pitch", "yaw")):
-        k_rate = values.get(names[1].replace("_P", "_K"), 1.0) if names[1].startswith("MC_") \
-            else 1.0
+        k_rate = values.get(names[1].removesuffix("_P") + "_K", 1.0) \
+            if names[1].startswith("MC_") else 1.0
         rows.append(_loop_from_px4(values[names[0]], unit * k_rate * values[names[1]],
                                    unit * k_rate * values[names[2]], mapping, loop))
     out[0] = out[1] = rows[0]
@@ -276,8 +276,8 @@ def px4_physical(values: dict[str, float], vehicle: VehicleProfile) -> dict[str,
     rate P [N m s/rad], I [N m/rad] per axis; position and attitude P [1/s] unchanged."""
     out = {}
     for names, unit in zip(_PAIRS, _units(vehicle)):
-        k_rate = values.get(names[1].replace("_P", "_K"), 1.0) if names[1].startswith("MC_") \
-            else 1.0
+        k_rate = values.get(names[1].removesuffix("_P") + "_K", 1.0) \
+            if names[1].startswith("MC_") else 1.0
         out[names[0]] = values[names[0]]
         out[names[1]] = unit * k_rate * values[names[1]]
         out[names[2]] = unit * k_rate * values[names[2]]

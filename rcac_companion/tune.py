@@ -329,7 +329,7 @@ class Executor:
                     from None
             try:
                 self._client = Client(dask_address, timeout=5)
-            except (OSError, TimeoutError) as exc:
+            except (OSError, TimeoutError, ValueError) as exc:
                 raise RcacError(f"cannot reach the Dask scheduler at {dask_address}: {exc}") \
                     from None
         elif workers > 1:
@@ -495,6 +495,9 @@ def _check_identity(out_dir: Path, space_path: str, missions, objective: str,
         "objective": objective,
     }
     path = out_dir / "search.json"
+    if resume and (out_dir / "results.jsonl").exists() and not path.exists():
+        raise RcacError(f"{out_dir} has results but no search.json: cannot tell which search "
+                        "made them; choose another --out")
     if resume and path.exists():
         before = json.loads(path.read_text())
         changed = [k for k in identity if before.get(k) != identity[k]]

@@ -103,16 +103,17 @@ def degraded_parameters(scenario: TargetScenario, factor: float = 0.5) -> dict[s
 def build_controllers(scenario: TargetScenario, gains: GainSet,
                       mapping: Mapping = Mapping.MATCHED) -> tuple[dict, Px4Mapping]:
     """The four controllers of the comparison, and the mapping used for learned_px4."""
-    from rcac_companion.controller import ControllerOptions
+    from rcac_companion.errors import GainsFileError
+    from rcac_companion.hyperparameters import HyperparameterError, controller_options
 
     base = baseline_parameters(scenario)
     mapped = gains_to_px4(gains.values, scenario.vehicle, mapping, clamp=True)
     hp = gains.provenance.get("hyperparameters", {}) if gains.provenance else {}
     ctrl = hp.get("controller", {}) if isinstance(hp, dict) else {}
-    options = ControllerOptions(
-        gravity_feedforward=bool(ctrl.get("gravity_feedforward", True)),
-        velocity_feedforward=bool(ctrl.get("velocity_feedforward", False)),
-    )
+    try:  # fly the law the gains were learned with, every option included
+        options = controller_options(ctrl, "gains file [provenance.hyperparameters.controller]")
+    except HyperparameterError as exc:
+        raise GainsFileError(str(exc)) from None
     controllers = {
         "baseline": TargetController("baseline", ControllerKind.PX4, base),
         "degraded": TargetController("degraded", ControllerKind.PX4, degraded_parameters(scenario)),

@@ -12,10 +12,10 @@ RateControl.cpp, the multirotor control allocator), stage by stage:
 4. thrust vector and yaw to an attitude setpoint (body_x from the yaw, body_z along -T);
 5. attitude P on the quaternion error with yaw de-weighted by MC_YAW_WEIGHT (and MC_YAW_P
    divided by it, as PX4 does), rate limits MC_*RATE_MAX;
-6. rate PID: K (P e + I int(e) - D w_dot) + FF w_sp, integrator limited (MC_*_INT_LIM),
+6. rate PID: K (P e + I int(e) - D w_dot) + FF w_sp, integrator clamped to MC_*_INT_LIM,
    reduced at large errors and frozen in the saturated direction;
-7. allocation: normalized mixer from the geometry (roll/pitch +-0.707 on a square X, yaw
-   +-1), thrust shifted then roll/pitch scaled to unsaturate, yaw mixed last.
+7. allocation: normalized pseudo-inverse mixer from the geometry (roll/pitch +-0.707 on a
+   square X, yaw +-1); airmode off: thrust only lowered, then roll/pitch scaled, yaw last.
 
 Normalized thrust and torque are PX4's (fractions of full thrust; torque per motor unit).
 Not modelled: the hover-thrust estimator (MPC_THR_HOVER is used as given), feed-forward of
@@ -264,8 +264,8 @@ def _rate_axis(i, rate_sp, rate, rate_dot, prm, rate_int, sat_pos, sat_neg, dt):
     factor = e / math.radians(400.0)
     factor = max(0.0, 1.0 - factor * factor)
     new = rate_int[i] + factor * ig * e * dt
-    if math.isfinite(new) and abs(new) < prm[K_ILIM_R + i]:
-        rate_int[i] = new
+    if math.isfinite(new):  # PX4 v1.15: clamped to the limit
+        rate_int[i] = min(max(new, -prm[K_ILIM_R + i]), prm[K_ILIM_R + i])
     return out
 
 
@@ -283,9 +283,10 @@ def rate_control(rate_sp, rate, rate_dot, prm, rate_int, sat_pos, sat_neg, dt):
 def allocate(collective, roll, pitch, yaw, mixer, u, sat_pos, sat_neg):
     """Stage 7: motor commands ``u`` in [0, 1] from normalized thrust and torque.
 
-    Thrust and roll/pitch first: the thrust is shifted (within [0, 1]) and then roll/pitch
-    scaled down until every motor fits; yaw is mixed last and scaled to fit. Saturation
-    flags per axis record which torque directions could not be delivered.
+    Thrust and roll/pitch first: as PX4 with airmode off, the thrust may be lowered (never
+    raised) to bring the highest motor down, then roll/pitch are scaled down until every
+    motor fits; yaw is mixed last and scaled to fit. Saturation flags per axis record which
+    torque directions could not be delivered.
     """
     n = mixer.shape[0]
     for a in range(3):
@@ -296,10 +297,8 @@ def allocate(collective, roll, pitch, yaw, mixer, u, sat_pos, sat_neg):
         v = collective + roll * mixer[i, 1] + pitch * mixer[i, 2]
         lo, hi = min(lo, v), max(hi, v)
     shift = 0.0
-    if hi > 1.0 and lo > 0.0:
+    if hi > 1.0 and lo > 0.0:  # airmode off: thrust may be reduced, never raised
         shift = -min(hi - 1.0, lo)
-    elif lo < 0.0 and hi < 1.0:
-        shift = min(-lo, 1.0 - hi)
     t = collective + shift
     spread_hi, spread_lo = hi - collective, collective - lo
     scale = 1.0

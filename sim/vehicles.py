@@ -79,16 +79,29 @@ class Rotors:
         return np.vstack([np.ones_like(x), -y, x, d * self.moment_ratio_m])
 
     def normalized_mixer(self) -> np.ndarray:
-        """(n, 4) PX4-style allocation: motor u = T + roll (-y/L) + pitch (x/L) + yaw dir.
+        """(n, 4) PX4-style allocation from motor commands to (T, roll, pitch, yaw).
 
-        A unit roll or pitch command moves each motor of a square X by +-0.707, unit yaw by
-        +-1, unit collective thrust sets every motor to 1 (reference/px4.md section 2).
+        As PX4's control allocator: the pseudo-inverse of the effectiveness matrix, its roll
+        and pitch columns divided by one shared scale (the larger of
+        sqrt(|col|^2 / (non-zero entries / 2)) of the two), yaw and thrust by their largest
+        entry. On a square X a unit roll or pitch command moves each motor by +-0.707, unit
+        yaw by +-1, unit collective thrust sets every motor to 1 (reference/px4.md 2); on an
+        asymmetric frame roll and pitch get equal torque per unit and stay decoupled.
         """
-        L = self.arm_length_m
-        x = np.array([p[0] for p in self.positions_m])
-        y = np.array([p[1] for p in self.positions_m])
-        d = np.array(self.directions, dtype=float)
-        return np.column_stack([np.ones_like(x), -y / L, x / L, d])
+        mix = np.linalg.pinv(self.effectiveness())  # columns: T, roll, pitch, yaw
+        scales = []
+        for col in (1, 2):
+            c = mix[:, col]
+            nonzero = int(np.sum(np.abs(c) > 1e-3 * np.abs(c).max()))
+            scales.append(math.sqrt(float(c @ c) / (nonzero / 2.0)))
+        rp = max(scales)
+        out = np.empty_like(mix)
+        out[:, 0] = mix[:, 0] / np.abs(mix[:, 0]).max()
+        out[:, 1] = mix[:, 1] / rp
+        out[:, 2] = mix[:, 2] / rp
+        out[:, 3] = mix[:, 3] / np.abs(mix[:, 3]).max()
+        out[np.abs(out) < 1e-12] = 0.0
+        return out
 
     def torque_per_unit_nm(self) -> tuple[float, float, float]:
         """Physical body torque [N m] of a unit normalized roll, pitch, yaw command."""

@@ -81,6 +81,45 @@ def test_params_export_refuses_out_of_range_then_clamps_with_report(gains_file, 
     assert doc["clamped"] and json.loads(prefix.with_suffix(".json").read_text()) == doc
 
 
+def test_learned_ppi_flies_the_law_the_gains_were_learned_with(tmp_path):
+    from rcac_companion.controller import ThrustMode
+    from rcac_companion.missions import load_mission
+    from rcac_companion.transfer import TargetScenario
+    from rcac_companion.validate import build_controllers
+    from sim.vehicles import X500
+
+    gains = GainSet(learning_run("helix").gains, {"hyperparameters": {"controller": {
+        "thrust_mode": "projected", "max_tilt_deg": 30.0, "gravity_feedforward": True}}})
+    sc = TargetScenario(load_mission("helix"), X500, duration_s=20.0)
+    options = build_controllers(sc, gains)[0]["learned_ppi"].options
+    assert options.thrust_mode is ThrustMode.PROJECTED and options.max_tilt_deg == 30.0
+
+
+@pytest.mark.parametrize("command", [["learn", "--no-plots"], ["validate", "{gains}"],
+                                     ["params", "export", "{gains}", "--clamp"]])
+def test_an_output_path_under_a_file_fails_first_in_one_line(gains_file, tmp_path, capsys,
+                                                             command):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    argv = [a.format(gains=gains_file) for a in command] + ["--out", str(blocker / "x" / "y")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "exists and is not a folder" in err and err.count("\n") == 1
+
+
+def test_params_export_writes_both_files_or_neither(gains_file, tmp_path, monkeypatch):
+    import rcac_companion.cli as cli_module
+
+    def broken(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    prefix = tmp_path / "p" / "x500"
+    monkeypatch.setattr("rcac_companion.px4_mapping.write_qgc_params", broken)
+    assert cli_module.main(["params", "export", str(gains_file), "--clamp", "--out",
+                            str(prefix)]) == 1
+    assert list((tmp_path / "p").glob("*")) == []  # neither file, no temporary left
+
+
 def test_too_long_flight_is_refused_before_any_work(gains_file, capsys):
     assert main(["validate", str(gains_file), "--duration", "1e9"]) == 1
     err = capsys.readouterr().err

@@ -20,6 +20,12 @@ def test_round_trip_is_exact(tmp_path):
     assert back.provenance == {"mission": {"name": "helix"}, "duration_s": 100.0}
     assert back.final_errors["rms_last_20s"]["x"] == 0.01
     assert not list((tmp_path / "sub").glob(".*tmp"))  # atomic write leaves nothing behind
+    import os
+    import stat
+
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask  # not mkstemp's 0600
 
 
 def test_non_finite_gains_are_refused_when_built():

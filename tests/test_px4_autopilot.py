@@ -106,7 +106,7 @@ def test_rate_control_p_i_d_and_limits():
     assert ri[0] == pytest.approx(0.2 * 0.1 * 0.002 * (1 - (0.1 / math.radians(400)) ** 2))
     ri[:] = [0.299, 0, 0]
     rate_control(v(1.0, 0, 0), Z3, Z3, PRM, ri, sat0, sat0, 0.1)
-    assert ri[0] == 0.299  # would pass MC_RR_INT_LIM: held
+    assert ri[0] == pytest.approx(0.30)  # PX4 v1.15 clamps at MC_RR_INT_LIM
     ri[:] = 0.0
     rate_control(v(0.1, 0, 0), Z3, Z3, PRM, ri, v(1, 0, 0), sat0, 0.002)
     assert ri[0] == 0.0  # saturated positive: no integration upwards
@@ -124,6 +124,17 @@ def test_allocation_hover_roll_and_saturation():
     np.testing.assert_allclose(u.max() - u.min(), 2 * 0.2 * math.sqrt(0.5))  # thrust shifted
     allocate(0.6, 0.0, 0.0, 2.0, mix, u, sp, sn)
     assert sp[2] == 1.0 and u.max() <= 1.0 and u.min() >= 0.0  # yaw scaled to fit
+
+
+def test_allocation_never_raises_thrust_at_low_throttle():
+    """Airmode off (PX4's default): a roll command near minimum thrust is scaled down and
+    flagged; the collective is not raised to make room."""
+    mix = X500.rotors.normalized_mixer()
+    u, sp, sn = np.zeros(4), np.zeros(3), np.zeros(3)
+    allocate(0.12, 0.3, 0.0, 0.0, mix, u, sp, sn)
+    assert u.mean() == pytest.approx(0.12)
+    assert u.min() >= 0.0 and sp[0] == 1.0
+    np.testing.assert_allclose(u.max() - u.min(), 2 * 0.12)  # roll scaled to what fits
 
 
 def fly(mission, params, seconds=20.0, **kw):

@@ -81,6 +81,16 @@ def test_matched_mapping_reproduces_the_law_coefficients(kp1, kp2, ki):
     assert i * k == pytest.approx(ki * kp1, rel=1e-9, abs=1e-15)
 
 
+@pytest.mark.parametrize("axis", ["ROLL", "PITCH", "YAW"])
+def test_rate_controller_gain_k_is_honoured_on_every_axis(axis):
+    values = REPRESENTABLE | {f"MC_{axis}RATE_K": 2.0}
+    phys, base = px4_physical(values, X500), px4_physical(REPRESENTABLE, X500)
+    assert phys[f"MC_{axis}RATE_P"] == pytest.approx(2 * base[f"MC_{axis}RATE_P"])
+    assert phys[f"MC_{axis}RATE_I"] == pytest.approx(2 * base[f"MC_{axis}RATE_I"])
+    back = gains_to_px4(px4_to_gains(values, X500), X500).values  # K folded into P and I
+    assert back[f"MC_{axis}RATE_P"] == pytest.approx(2 * REPRESENTABLE[f"MC_{axis}RATE_P"])
+
+
 def test_structure_aware_keeps_stiffness_and_damping():
     g = np.tile([0.8, 1.5, 0.1], (6, 1))
     raw = gains_to_px4(g, PAPER, Mapping.STRUCTURE_AWARE, clamp=True).unclamped

@@ -88,6 +88,19 @@ def test_mixer_normalization_and_torque_per_unit():
     np.testing.assert_allclose(tau - np.diag(np.diag(tau)), 0.0, atol=1e-12)
 
 
+def test_mixer_on_an_asymmetric_frame_is_decoupled_with_equal_roll_and_pitch_torque():
+    """PX4 normalizes roll and pitch with one shared scale (the paper's vehicle has Iris's
+    asymmetric hubs)."""
+    r = PAPER.rotors
+    mix = r.normalized_mixer()
+    tau = r.effectiveness() @ (mix * r.max_thrust_per_rotor_n)
+    np.testing.assert_allclose(tau[1:, 1:] - np.diag(np.diag(tau[1:, 1:])), 0.0, atol=1e-9)
+    np.testing.assert_allclose(tau[1:, 0], 0.0, atol=1e-9)  # collective: no torque
+    roll, pitch, _ = r.torque_per_unit_nm()
+    assert roll == pytest.approx(pitch)
+    assert np.abs(mix[:, 1:3]).max() == pytest.approx(math.sqrt(0.5), rel=0.3)
+
+
 def test_hover_fractions():
     assert X500.hover_thrust_fraction == pytest.approx(0.592, abs=1e-3)  # vehicles.md: 0.59
     assert 0.5 < PAPER.hover_thrust_fraction < 0.6

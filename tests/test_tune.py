@@ -173,6 +173,15 @@ def test_existing_results_need_resume(tmp_path):
     assert (again.reused, again.evaluated) == (2, 1)
 
 
+def test_resume_refuses_results_without_their_identity(tmp_path):
+    out = tmp_path / "t"
+    search(small_space(tmp_path), ["waypoint"], "grid", 1, "source", Executor(1), out)
+    (out / "search.json").unlink()
+    with pytest.raises(RcacError, match="has results but no search.json"):
+        search(small_space(tmp_path), ["waypoint"], "grid", 1, "source", Executor(1), out,
+               resume=True)
+
+
 def test_resume_refuses_results_of_another_search(tmp_path):
     out = tmp_path / "t"
     search(small_space(tmp_path), ["waypoint"], "grid", 2, "source", Executor(1), out)
@@ -205,6 +214,7 @@ def test_malformed_space_files_are_refused(tmp_path, text, match):
     (["--method", "annealing"], 2, "invalid choice: 'annealing'"),
     (["--space", "{tmp}/missing.toml"], 1, "no such file"),
     (["--dask", "tcp://127.0.0.1:9"], 1, "cannot reach the Dask scheduler at tcp://127.0.0.1:9"),
+    (["--dask", "notaurl"], 1, "cannot reach the Dask scheduler at notaurl"),
     (["--mission", "circle"], 1, "unknown mission 'circle'"),
 ])
 def test_bad_tune_input_is_one_line(tmp_path, capsys, argv, code, match):
