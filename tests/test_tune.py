@@ -83,7 +83,7 @@ def test_a_failing_point_scores_inf_with_its_reason(tmp_path):
     assert "waypoint: learning diverged at t = " in res["reason"]
 
 
-def test_default_space_finds_hyperparameters_meeting_both_thresholds(tmp_path):
+def test_default_space_finds_hyperparameters_meeting_both_thresholds(tmp_path, capsys):
     result = search(SPACE, ["waypoint", "helix"], "random", 40, "source", Executor(1),
                     tmp_path / "t")
     best = result.best
@@ -98,6 +98,9 @@ def test_default_space_finds_hyperparameters_meeting_both_thresholds(tmp_path):
     hp_file = write_best(result, SPACE, tmp_path / "best.toml")
     assert main(["learn", "--mission", "waypoint", "--hyperparameters", str(hp_file), "--out",
                  str(out), "--no-plots", "--json"]) == 0
+    learned = json.loads(capsys.readouterr().out)["rms_last_20s"]
+    for axis, value in best["rms"]["waypoint"].items():
+        assert learned[axis] == pytest.approx(value, rel=1e-9, abs=1e-12)
 
 
 def leaderboard(result):
