@@ -253,11 +253,17 @@ def _record_row(hist, row, t, x, out):
 
 
 @njit(cache=True)
-def dopri5_integrate(x, t, t_end, h, rtol, atol, h_max, hist, row0, stages, stage_h, srow0,
-                     plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs, r_z, r_theta,
-                     adapt, fixed_theta):
-    """Advance ``x`` in place from ``t`` to ``t_end`` [s] with adaptive Dormand-Prince 5(4)
-    (local extrapolation, error norm as scipy's RK45: RMS of err / (atol + rtol |x|)).
+def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max, hist, row0,
+                     stages, stage_h, srow0, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf,
+                     offs, r_z, r_theta, adapt, fixed_theta):
+    """Advance ``x`` in place from ``t`` towards ``t_end`` [s] with adaptive Dormand-Prince
+    5(4) (local extrapolation, error norm as scipy's RK45: RMS of err / (atol + rtol |x|)).
+
+    It returns after the first accepted step that reaches ``t_pause`` (for progress
+    reports); steps are never shortened for a pause, only to land on ``t_end``, and the
+    first-same-as-last derivative ``k1`` (with its outputs ``out1``) is carried from call to
+    call (computed here only when ``fresh``), so where a run pauses does not change its
+    result by a single bit.
 
     ``h`` is the first step to try. The signals at the start (if ``row0 == 0``) and after
     every accepted step go to ``hist`` rows; if ``stages`` has rows, the recorded signals of
@@ -265,17 +271,17 @@ def dopri5_integrate(x, t, t_end, h, rtol, atol, h_max, hist, row0, stages, stag
     Returns ``(status, t, h_next, row, srow, evaluations)``; on ``STATUS_BUFFER_FULL`` the
     caller grows the buffers and calls again from the returned ``t`` and ``h``."""
     n = x.size
-    k1, k2, k3, k4, k5, k6, k7 = (np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-                                  np.empty(n), np.empty(n), np.empty(n))
+    k2, k3, k4, k5, k6, k7 = (np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+                              np.empty(n), np.empty(n))
     xt, xn = np.empty(n), np.empty(n)
     out = np.empty(OUT_SIZE)
-    out1 = np.empty(OUT_SIZE)
     work = np.empty(N_GAINS * N_GAINS)
     keep_stages = stages.shape[0] > 0
     row, srow, evals = row0, srow0, 0
-    closed_loop_rhs(t, x, k1, out1, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
-                    r_z, r_theta, adapt, fixed_theta, work)
-    evals += 1
+    if fresh:
+        closed_loop_rhs(t, x, k1, out1, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
+                        r_z, r_theta, adapt, fixed_theta, work)
+        evals += 1
     if row == 0:
         _record_row(hist, row, t, x, out1)
         row += 1
@@ -355,11 +361,13 @@ def dopri5_integrate(x, t, t_end, h, rtol, atol, h_max, hist, row0, stages, stag
             if status != STATUS_OK:
                 return status, t, h, row, srow, evals
             factor = 10.0 if err == 0.0 else min(10.0, 0.9 * err ** -0.2)
-            if lands:  # a short landing step must not shrink the next chunk's first step
+            if lands:
                 h = max(h, h_try)
+            h *= factor
+            if t >= t_pause:
+                return STATUS_OK, t, h, row, srow, evals
         else:
-            factor = max(0.2, 0.9 * err ** -0.2)
-        h *= factor
+            h *= max(0.2, 0.9 * err ** -0.2)
     return STATUS_OK, t, h, row, srow, evals
 
 
@@ -644,12 +652,17 @@ def _run_dopri5(loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step
     stages = np.empty((capacity if record_stages else 0, 6, STAGE_SIZE))
     stage_h = np.empty(capacity if record_stages else 0)
     t, h, row, srow = 0.0, min(step_s, 1e-3), 0, 0
+    k1, out1, fresh = np.empty(x.size), np.empty(OUT_SIZE), True
     status = STATUS_OK
     for c in range(chunks):
-        t_stop = duration_s * (c + 1) / chunks
+        t_pause = duration_s * (c + 1) / chunks
+        if t >= t_pause:
+            continue
         while True:
             status, t, h, row, srow, _ = dopri5_integrate(
-                x, t, t_stop, h, rtol, atol, max_step_s, hist, row, stages, stage_h, srow, *args)
+                x, t, duration_s, t_pause, h, k1, out1, fresh, rtol, atol, max_step_s, hist,
+                row, stages, stage_h, srow, *args)
+            fresh = False
             if status != STATUS_BUFFER_FULL:
                 break
             hist = np.concatenate([hist, np.empty_like(hist)])

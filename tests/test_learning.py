@@ -101,6 +101,16 @@ def test_reported_gains_are_the_least_squares_minimizer_of_J(mission, preset, in
             assert cost(run.gains[i] - d) > cost(run.gains[i])
 
 
+def test_progress_chunks_do_not_change_the_result():
+    """Progress reports pause the integrator between steps; they never shorten a step, so
+    a run cut into 50 pieces (as `learn` does) equals one in a single piece, to the bit."""
+    loop = ClosedLoop(load_mission("waypoint"), load_hyperparameters("default"), PAPER)
+    one, many = simulate(loop, 100.0, chunks=1), simulate(loop, 100.0, chunks=50)
+    np.testing.assert_array_equal(one.gains, many.gains)
+    np.testing.assert_array_equal(one.t, many.t)
+    assert one.t[-1] == 100.0
+
+
 def test_two_runs_give_identical_gains():
     loop = ClosedLoop(load_mission("helix"), load_hyperparameters("default"), PAPER)
     a, b = simulate(loop, 100.0), simulate(loop, 100.0)

@@ -100,7 +100,7 @@ def test_default_space_finds_hyperparameters_meeting_both_thresholds(tmp_path, c
                  str(out), "--no-plots", "--json"]) == 0
     learned = json.loads(capsys.readouterr().out)["rms_last_20s"]
     for axis, value in best["rms"]["waypoint"].items():
-        assert learned[axis] == pytest.approx(value, rel=1e-9, abs=1e-12)
+        assert learned[axis] == value  # the same run, to the bit
 
 
 def leaderboard(result):
