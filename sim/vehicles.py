@@ -217,7 +217,7 @@ PAPER = VehicleProfile(
         time_constant_down_s=0.025,
     ),
     drag=Drag(linear_n_per_m_s=(0.25, 0.25, 0.1), quadratic_n_per_m2_s2=(0.03, 0.03, 0.05)),
-    px4_airframe={"MPC_THR_HOVER": 0.54},
+    px4_airframe={"MPC_THR_HOVER": 0.54, "SYS_AUTOSTART": 10016},  # gazebo-classic Iris
 )
 
 X500 = VehicleProfile(
@@ -239,7 +239,7 @@ X500 = VehicleProfile(
         time_constant_down_s=0.025,
     ),
     drag=Drag(linear_n_per_m_s=(0.25, 0.25, 0.1), quadratic_n_per_m2_s2=(0.03, 0.03, 0.05)),
-    px4_airframe={"MPC_THR_HOVER": 0.60},
+    px4_airframe={"MPC_THR_HOVER": 0.60, "SYS_AUTOSTART": 4001},  # 4001_gz_x500
 )
 
 VEHICLES: dict[str, VehicleProfile] = {v.name: v for v in (PAPER, X500)}

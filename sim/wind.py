@@ -46,3 +46,27 @@ def wind_series(profile: WindProfile, n: int, dt_s: float, rng: np.random.Genera
                                         zi=zi)
         out += gusts
     return out
+
+
+class WindStream:
+    """The wind of :func:`wind_series` drawn block by block for a flight of unknown length:
+    the gust filter's state carries over, so consecutive blocks form one stationary series.
+    A calm profile draws nothing from the generator."""
+
+    def __init__(self, profile: WindProfile, dt_s: float, rng: np.random.Generator) -> None:
+        self.profile, self.rng = profile, rng
+        self.mean = np.asarray(profile.mean_ned_m_s, dtype=float)
+        self.a = math.exp(-dt_s / profile.gust_time_constant_s)
+        sigma = profile.gust_std_m_s
+        self.zi = (self.a * sigma * rng.standard_normal(3))[None, :] if sigma > 0.0 else None
+
+    def next(self, n: int) -> np.ndarray:
+        """The next ``n`` samples, shape (n, 3), world NED [m/s]."""
+        out = np.tile(self.mean, (n, 1))
+        if self.zi is not None:
+            sigma = self.profile.gust_std_m_s
+            e = self.rng.standard_normal((n, 3))
+            gusts, self.zi = scipy.signal.lfilter([sigma * math.sqrt(1 - self.a * self.a)],
+                                                  [1.0, -self.a], e, axis=0, zi=self.zi)
+            out += gusts
+        return out

@@ -1,0 +1,564 @@
+"""A simulated PX4 vehicle that speaks MAVLink for real, over UDP, as PX4 v1.15 SITL does.
+
+Physics: :class:`sim.vehicle_model.VehicleModel` (the target plant of ``validate`` flown by
+the PX4-like cascade with the parameters *currently set on the vehicle*, so an upload changes
+how it flies). Around it: :class:`sim.px4_commander.Commander` (modes, arming, take-off,
+landing, failsafes). On the wire (pymavlink, MAVLink 2, PX4's development dialect), as the
+recorded real PX4 v1.15.2 SITL session shows (``../shared/data/px4-sitl/``):
+
+- two UDP links (:mod:`sim.mavlink_link`): ground station (local 18570, sends to 14550) and
+  API/offboard (local 14580, sends to 14540), shifted by the instance number; each answers
+  whoever talked to it last;
+- system 1, component 1, HEARTBEAT as PX4 (MAV_AUTOPILOT_PX4, PX4 custom modes, base mode
+  flags, armed flag, system status), telemetry streams at PX4's rates per link
+  (:mod:`sim.px4_telemetry`), STATUSTEXT as PX4 words it (only on links where a ground station
+  or onboard computer has sent a heartbeat, as PX4 does);
+- the parameter protocol (:mod:`sim.mavlink_parameters`); MAVFTP refused with a NAK
+  (FileNotFound for opening and listing, UnknownCommand for the rest) so that clients use the
+  plain parameter protocol, as with PX4 v1.15 which has no ``@PARAM/param.pck``;
+- COMMAND_LONG and COMMAND_INT answered with COMMAND_ACK to the sender: arm/disarm (400),
+  take-off (22), land (21), return (20), DO_SET_MODE (176, and the SET_MODE message),
+  SET_MESSAGE_INTERVAL (511: -1 stops, 0 restores the default; unknown ids and HEARTBEAT
+  FAILED), REQUEST_MESSAGE (512: the message, then ACCEPTED; unknown ids DENIED), the legacy
+  REQUEST_AUTOPILOT_CAPABILITIES (520); anything else UNSUPPORTED;
+- SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with the type masks MAVSDK sends
+  (position 0x9F8, velocity 0x9C7, position + velocity 0x9C0; accelerations are ignored);
+- PING requests answered, TIMESYNC requests answered; mission, fence and rally lists reported
+  empty (MISSION_COUNT 0).
+
+Time: vehicle time runs at ``speed_factor`` times wall time (as PX4 SITL's lock-step speed
+factor); everything the vehicle does (rates, timeouts, faults) is on vehicle time. The loop is
+one thread: wait for packets until the next frame is due, then advance the physics one frame
+(10 ms), the commander, and the streams.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import select
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import development as mavlink
+
+from sim.environment import TargetEnvironment
+from sim.mavlink_link import (
+    API_LOCAL_PORT,
+    API_REMOTE_PORT,
+    GCS_LOCAL_PORT,
+    GCS_REMOTE_PORT,
+    Link,
+    LinkFaults,
+)
+from sim.mavlink_parameters import ParameterServer, ParameterTable
+from sim.px4_commander import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    FORCE_MAGIC,
+    UNSUPPORTED,
+    Commander,
+    Estimate,
+    Mode,
+    OffboardSetpoint,
+)
+from sim.px4_parameters import CONTROL_PARAMETERS, px4_defaults
+from sim.px4_telemetry import (
+    API_RATES_HZ,
+    GCS_RATES_HZ,
+    ORIGIN_ALT_M,
+    Px4Telemetry,
+    message_id,
+    quat_to_euler,
+)
+from sim.vehicle_model import VehicleModel
+from sim.vehicles import VehicleProfile
+
+FRAME_S = 0.01
+MAX_LAG_S = 0.25  # wall seconds behind schedule before the clock is re-based
+FTP_ACK, FTP_NAK = 128, 129
+FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
+FTP_OPEN_LIST_OPS = (3, 4, 6, 11, 14, 15)  # list, open (ro, wo), create, crc32, burst read
+GCS_TYPES = (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
+POSITION_IGNORE, VELOCITY_IGNORE, YAW_IGNORE = 0x7, 0x38, 0x400
+
+
+@dataclass(frozen=True)
+class Glitch:
+    """An estimate glitch: ``offset_ned_m`` added to the position estimate from ``at_s`` for
+    ``duration_s`` (vehicle time)."""
+
+    at_s: float
+    duration_s: float = 2.0
+    offset_ned_m: tuple[float, float, float] = (3.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class SimVehicleConfig:
+    """Everything that makes one simulated vehicle.
+
+    Attributes:
+        vehicle: profile (with rotors); its ``px4_airframe`` values are the parameter table's.
+        environment: rates, sensors and wind, as ``validate``'s.
+        seed: noise, wind and packet-loss seed.
+        speed_factor: vehicle seconds per wall second.
+        instance: shifts every port by this number.
+        bind_address: address the links bind to (loopback unless told otherwise).
+        remote_address: where the links send until someone talks to them.
+        boot_s: vehicle time until the estimator and GPS are healthy [s].
+        start_ned_m: where the vehicle stands, local NED [m]; PX4's local origin is not where
+            the vehicle stands (SITL reads z +1.3 to +1.7 m on the ground).
+        faults: link faults (both links).
+        refuse_parameters: PARAM_SET of these names is refused (old value echoed).
+        glitch: an estimate glitch, or None.
+        stats_path: write a JSON of the run's statistics here on exit (benchmarks, tests).
+    """
+
+    vehicle: VehicleProfile
+    environment: TargetEnvironment = field(default_factory=TargetEnvironment)
+    seed: int = 0
+    speed_factor: float = 1.0
+    instance: int = 0
+    bind_address: str = "127.0.0.1"
+    remote_address: str = "127.0.0.1"
+    boot_s: float = 5.0
+    start_ned_m: tuple[float, float, float] = (-0.5, -0.3, 1.5)
+    faults: LinkFaults = field(default_factory=LinkFaults)
+    refuse_parameters: tuple[str, ...] = ()
+    glitch: Glitch | None = None
+    stats_path: Path | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed_factor) and 0.01 <= self.speed_factor <= 100.0):
+            raise ValueError(f"speed factor must be in [0.01, 100], got {self.speed_factor!r}")
+        if not 0 <= self.instance <= 100:
+            raise ValueError(f"instance must be in [0, 100], got {self.instance!r}")
+        if self.vehicle.rotors is None:
+            raise ValueError(f"vehicle {self.vehicle.name!r} has no rotors to fly with")
+        if not self.boot_s >= 0.0:
+            raise ValueError(f"boot time must be >= 0 s, got {self.boot_s!r}")
+
+    @property
+    def ports(self) -> dict[str, tuple[int, int]]:
+        """Per link: (local port, remote port)."""
+        n = self.instance
+        return {"gcs": (GCS_LOCAL_PORT + n, GCS_REMOTE_PORT + n),
+                "api": (API_LOCAL_PORT + n, API_REMOTE_PORT + n)}
+
+
+class _Streams:
+    """Message intervals of one link, on vehicle time."""
+
+    def __init__(self, rates_hz: dict[str, float]) -> None:
+        self.default = {message_id(n): 1.0 / hz for n, hz in rates_hz.items()}
+        self.interval = dict(self.default)
+        self.next_due = {m: 0.0 for m in self.interval}
+
+    def set_interval(self, msgid: int, interval_us: float, now: float) -> None:
+        if interval_us < 0:
+            self.interval.pop(msgid, None)
+        elif interval_us == 0:
+            if msgid in self.default:
+                self.interval[msgid] = self.default[msgid]
+            else:
+                self.interval.pop(msgid, None)
+        else:
+            self.interval[msgid] = interval_us * 1e-6
+        self.next_due[msgid] = now
+
+    def due(self, now: float) -> list[int]:
+        out = []
+        for msgid, dt in self.interval.items():
+            nxt = self.next_due.get(msgid, now)
+            if now + 1e-9 >= nxt:
+                out.append(msgid)
+                nxt += dt
+                self.next_due[msgid] = nxt if nxt > now else now + dt
+        return out
+
+
+class SimulatedVehicle:
+    """One simulated PX4 vehicle: physics, commander and the MAVLink endpoint.
+
+    Create it, then :meth:`run` it (blocking) or :meth:`start` it on a thread; :meth:`stop`
+    ends the loop and closes the sockets. Binding happens in the constructor, so a port in use
+    fails at once (OSError naming the port).
+    """
+
+    def __init__(self, config: SimVehicleConfig) -> None:
+        self.config = config
+        v = config.vehicle
+        self.table = ParameterTable(px4_defaults(v.px4_airframe))
+        self.params = ParameterServer(self.table, config.refuse_parameters,
+                                      on_change=self._parameter_changed)
+        self.model = VehicleModel(v, config.environment, config.seed, config.start_ned_m,
+                                  frame_s=FRAME_S)
+        self._flown = {n: float(self.table[n]) for n in CONTROL_PARAMETERS}
+        self.model.set_parameters(self._flown)
+        self.commander = Commander(self.table, config.boot_s, self._statustext)
+        self.commander.ground_z_m = config.start_ned_m[2]
+        if config.glitch is not None:
+            g = config.glitch
+            self.model.inject_glitch(g.at_s, g.duration_s, g.offset_ned_m)
+        self.telemetry = Px4Telemetry(self)
+        rng = np.random.default_rng([config.seed, 7])
+        self.links: dict[str, Link] = {}
+        self.streams: dict[str, _Streams] = {}
+        try:
+            for name, rates in (("gcs", GCS_RATES_HZ), ("api", API_RATES_HZ)):
+                local, remote = config.ports[name]
+                self.links[name] = Link(name, (config.bind_address, local),
+                                        (config.remote_address, remote), config.faults, rng)
+                self.streams[name] = _Streams(rates)
+        except OSError:
+            self.close()
+            raise
+        self.connected: set[str] = set()  # links where a GCS / onboard computer talked
+        self.boot_unix_s = time.time()
+        self.load_percent = 0.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._airborne_s = 0.0
+        self._statustext_id = 0
+        self._texts: list[tuple[int, str]] = []
+        self.stats = {"frames": 0, "overruns": 0, "setpoints_wall_s": [], "commands": [],
+                      "statustexts": [], "param_sets": 0, "handler_errors": 0}
+
+    # ------------------------------------------------------------------ time
+    @property
+    def time_s(self) -> float:
+        """Vehicle time since boot [s]."""
+        return self.model.time_s
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> SimulatedVehicle:
+        """Run the loop on a daemon thread."""
+        self._thread = threading.Thread(target=self.run, name="sim-vehicle", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self.close()
+
+    def close(self) -> None:
+        for link in self.links.values():
+            link.close()
+
+    def run(self, duration_s: float | None = None) -> None:
+        """The main loop, until :meth:`stop` (or ``duration_s`` of vehicle time)."""
+        speed = self.config.speed_factor
+        socks = {link.sock: link for link in self.links.values()}
+        wall0 = time.monotonic()
+        cpu0, cpu_wall0 = time.process_time(), wall0
+        frames = 0
+        try:
+            while not self._stop.is_set():
+                deadline = wall0 + (frames + 1) * FRAME_S / speed
+                while True:
+                    wait = deadline - time.monotonic()
+                    if wait <= 0.0:
+                        break
+                    ready, _, _ = select.select(list(socks), [], [], wait)
+                    for sock in ready:
+                        self._receive(socks[sock])
+                self._frame()
+                frames += 1
+                now = time.monotonic()
+                if now - deadline > MAX_LAG_S:  # fell behind (machine busy): re-base the clock
+                    self.stats["overruns"] += 1
+                    wall0 = now - frames * FRAME_S / speed
+                if now - cpu_wall0 >= 1.0:
+                    cpu = time.process_time()
+                    self.load_percent = 100.0 * (cpu - cpu0) / (now - cpu_wall0)
+                    cpu0, cpu_wall0 = cpu, now
+                if duration_s is not None and self.time_s >= duration_s:
+                    break
+        finally:
+            self.stats["frames"] = frames
+            self._write_stats()
+            if self._thread is None:
+                self.close()
+
+    def _write_stats(self) -> None:
+        path = self.config.stats_path
+        if path is None:
+            return
+        doc = dict(self.stats)
+        doc["links"] = {n: {"sent": lk.sent, "dropped_out": lk.dropped_out,
+                            "received": lk.received, "dropped_in": lk.dropped_in}
+                        for n, lk in self.links.items()}
+        doc["parameters"] = self.table.as_dict()
+        doc["refused_sets"] = self.params.sets_refused
+        doc["vehicle_time_s"] = self.time_s
+        doc["cpu_percent"] = self.load_percent
+        tmp = Path(str(path) + ".tmp")
+        tmp.write_text(json.dumps(doc))
+        os.replace(tmp, path)
+
+    # ------------------------------------------------------------------ one frame
+    def _estimate(self) -> Estimate:
+        e = self.model.estimate
+        return Estimate(e[0:3].copy(), e[3:6].copy(), quat_to_euler(e[6:10])[2])
+
+    def _frame(self) -> None:
+        m, c = self.model, self.commander
+        t = self.time_s
+        for link in self.links.values():
+            link.now = t
+            for msg in link.poll():
+                self._handle(link, msg)
+        est = self._estimate()
+        airborne = not m.on_ground
+        self._airborne_s = self._airborne_s + m.frame_s if airborne else 0.0
+        sp = c.update(t, est, m.on_ground, m.ground_contact_s, self._airborne_s)
+        m.set_setpoint(sp)
+        m.set_active(c.s.controller_active)
+        m.advance_frame()
+        t = self.time_s
+        for name, link in self.links.items():
+            link.now = t
+            for msgid in self.streams[name].due(t):
+                msg = self.telemetry.build(msgid)
+                if msg is not None:
+                    link.send(msg)
+            for msg in self.params.pending(name):
+                link.send(msg)
+            link.flush()
+        self._send_statustexts()
+
+    # ------------------------------------------------------------------ receiving
+    def _receive(self, link: Link) -> None:
+        link.now = self.time_s
+        for msg in link.poll():
+            self._handle(link, msg)
+
+    def _handle(self, link: Link, msg) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        handler = self._handlers.get(kind)
+        if handler is None:
+            return
+        try:
+            handler(self, link, msg)
+        except Exception:  # a malformed message must not bring the vehicle down
+            import traceback
+
+            self.stats["handler_errors"] += 1
+            traceback.print_exc()
+
+    def _for_us(self, msg) -> bool:
+        return (getattr(msg, "target_system", 1) in (0, 1)
+                and getattr(msg, "target_component", 1) in (0, 1))
+
+    def _on_heartbeat(self, link: Link, msg) -> None:
+        if msg.type in GCS_TYPES and msg.get_srcSystem() != 1:
+            self.connected.add(link.name)
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                self.commander.gcs_heartbeat(self.time_s)
+
+    def _on_param_request_list(self, link: Link, msg) -> None:
+        if self._for_us(msg):
+            self.params.request_list(link.name)
+
+    def _on_param_request_read(self, link: Link, msg) -> None:
+        if self._for_us(msg):
+            for reply in self.params.request_read(msg):
+                link.send(reply)
+
+    def _on_param_set(self, link: Link, msg) -> None:
+        if not self._for_us(msg):
+            return
+        self.stats["param_sets"] += 1
+        for reply in self.params.set(msg):
+            for other in self.links.values():  # PX4 tells every link of a change
+                other.send(reply)
+
+    def _parameter_changed(self, name: str, value: float) -> None:
+        if name in self._flown and math.isfinite(value):
+            self._flown[name] = float(value)
+            self.model.set_parameters(self._flown)
+
+    def _on_position_target(self, link: Link, msg) -> None:
+        if not self._for_us(msg) or msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+            return
+        mask = msg.type_mask
+        pos = None if mask & POSITION_IGNORE else (msg.x, msg.y, msg.z)
+        vel = None if mask & VELOCITY_IGNORE else (msg.vx, msg.vy, msg.vz)
+        yaw = None if mask & YAW_IGNORE else msg.yaw
+        values = [*(pos or ()), *(vel or ()), *(() if yaw is None else (yaw,))]
+        if (pos is None and vel is None) or not all(math.isfinite(x) for x in values):
+            return
+        self.stats["setpoints_wall_s"].append(time.monotonic())
+        self.commander.offboard_setpoint(OffboardSetpoint(pos, vel, yaw, self.time_s))
+
+    def _on_command_long(self, link: Link, msg) -> None:
+        if not self._for_us(msg):
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
+             msg.param7)
+        self._command(link, msg, msg.command, p)
+
+    def _on_command_int(self, link: Link, msg) -> None:
+        if not self._for_us(msg):
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z)
+        self._command(link, msg, msg.command, p)
+
+    def _on_set_mode(self, link: Link, msg) -> None:
+        if msg.target_system in (0, 1) and msg.base_mode & 1:
+            self.commander.set_mode(self.time_s, self._estimate(),
+                                    Mode.from_custom_mode(msg.custom_mode))
+
+    def _on_ping(self, link: Link, msg) -> None:
+        if msg.target_system == 0:  # a request: answer it to the sender
+            link.send(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                                   msg.get_srcComponent()))
+
+    def _on_timesync(self, link: Link, msg) -> None:
+        if msg.tc1 == 0:
+            link.send(mavlink.MAVLink_timesync_message(int(self.time_s * 1e9), msg.ts1))
+
+    def _on_mission_request_list(self, link: Link, msg) -> None:
+        if self._for_us(msg):
+            link.send(mavlink.MAVLink_mission_count_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
+
+    def _on_file_transfer(self, link: Link, msg) -> None:
+        if msg.target_system not in (0, 1):
+            return
+        req = bytes(msg.payload)
+        seq = int.from_bytes(req[0:2], "little")
+        session, opcode = req[2], req[3]
+        reply = bytearray(251)
+        reply[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
+        reply[2] = session
+        reply[5] = opcode
+        if opcode in (1, 2):  # terminate session, reset sessions: nothing open, fine
+            reply[3], reply[4] = FTP_ACK, 0
+        else:
+            reply[3], reply[4] = FTP_NAK, 1
+            reply[12] = (FTP_ERR_FILE_NOT_FOUND if opcode in FTP_OPEN_LIST_OPS
+                         else FTP_ERR_UNKNOWN_COMMAND)
+        link.send(mavlink.MAVLink_file_transfer_protocol_message(
+            0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply)))
+
+    _handlers = {
+        "HEARTBEAT": _on_heartbeat,
+        "PARAM_REQUEST_LIST": _on_param_request_list,
+        "PARAM_REQUEST_READ": _on_param_request_read,
+        "PARAM_SET": _on_param_set,
+        "SET_POSITION_TARGET_LOCAL_NED": _on_position_target,
+        "COMMAND_LONG": _on_command_long,
+        "COMMAND_INT": _on_command_int,
+        "SET_MODE": _on_set_mode,
+        "PING": _on_ping,
+        "TIMESYNC": _on_timesync,
+        "MISSION_REQUEST_LIST": _on_mission_request_list,
+        "FILE_TRANSFER_PROTOCOL": _on_file_transfer,
+    }
+
+    # ------------------------------------------------------------------ commands
+    def _command(self, link: Link, msg, command: int, p: tuple) -> None:
+        t, c = self.time_s, self.commander
+        est = self._estimate()
+        result = UNSUPPORTED
+        after = None
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = abs(p[1] - FORCE_MAGIC) < 0.5
+            if p[0] == 1.0:
+                result = c.arm(t, est, force)
+            elif p[0] == 0.0:
+                result = c.disarm(t, force)
+            else:
+                return  # PX4 answers nothing to other values
+        elif command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            result = c.takeoff(t, est, p[6] if math.isfinite(p[6]) else None,
+                               ORIGIN_ALT_M)
+        elif command == mavlink.MAV_CMD_NAV_LAND:
+            result = c.set_mode(t, est, Mode.LAND)
+        elif command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = c.set_mode(t, est, Mode.RETURN)
+        elif command == mavlink.MAV_CMD_DO_SET_MODE:
+            if int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                result = c.set_mode(t, est, Mode.from_main_sub(int(p[1]), int(p[2])))
+            else:
+                result = DENIED
+        elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msgid = int(p[0])
+            if not self.telemetry.supports(msgid) or msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                result = FAILED
+            else:
+                self.streams[link.name].set_interval(msgid, p[1], t)
+                result = ACCEPTED
+        elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            msgid = int(p[0]) if math.isfinite(p[0]) else -1
+            if self.telemetry.supports(msgid):
+                result, after = ACCEPTED, msgid
+            else:
+                result = DENIED
+        elif command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result, after = ACCEPTED, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        self.stats["commands"].append([t, command, result])
+        if after is not None:
+            reply = self.telemetry.build(after)
+            if reply is not None:
+                link.send(reply)
+        link.send(mavlink.MAVLink_command_ack_message(command, result, 0, 0,
+                                                      msg.get_srcSystem(),
+                                                      msg.get_srcComponent()))
+
+    # ------------------------------------------------------------------ status texts
+    def _statustext(self, severity: int, text: str) -> None:
+        self._texts.append((severity, text))
+        self.stats["statustexts"].append([self.time_s, severity, text])
+
+    def _send_statustexts(self) -> None:
+        for severity, text in self._texts:
+            self._statustext_id = (self._statustext_id + 1) & 0xFFFF
+            body = (text + "\t")[:50].encode("ascii", errors="replace")
+            for name in self.connected:
+                self.links[name].send(mavlink.MAVLink_statustext_message(
+                    severity, body, self._statustext_id, 0))
+        self._texts.clear()
+
+
+def run_vehicle(config: SimVehicleConfig, announce=print) -> None:
+    """Run a vehicle until interrupted (Ctrl-C, SIGTERM or the parent process gone);
+    ``announce`` gets one line saying where it listens, starting with ``ready``."""
+    import signal
+
+    vehicle = SimulatedVehicle(config)
+    ports = config.ports
+
+    def _terminate(signum, frame):
+        vehicle._stop.set()
+
+    signal.signal(signal.SIGTERM, _terminate)
+    parent = os.getppid()
+
+    def _watch_parent():
+        while not vehicle._stop.wait(0.5):
+            if os.getppid() != parent:  # our parent died: do not fly on alone
+                vehicle._stop.set()
+
+    threading.Thread(target=_watch_parent, daemon=True).start()
+    announce(f"ready: simulated PX4 v1.15 vehicle ({config.vehicle.name}, seed {config.seed}, "
+             f"speed x{config.speed_factor:g}), system 1; ground-station link "
+             f"{config.bind_address}:{ports['gcs'][0]} -> {config.remote_address}:"
+             f"{ports['gcs'][1]}, API link {config.bind_address}:{ports['api'][0]} -> "
+             f"{config.remote_address}:{ports['api'][1]}")
+    try:
+        vehicle.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        vehicle.close()

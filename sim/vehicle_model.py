@@ -1,0 +1,271 @@
+"""The simulated vehicle's physics: the target plant of ``validate`` flown by the PX4-like
+cascade, advanced frame by frame with a held setpoint, standing on a ground.
+
+This is the closed loop of :func:`rcac_companion.transfer.fly_target` (same plant, sensor
+noise, feedback delay, gyro filter, loop rates and seeded generator; see
+:mod:`sim.environment`) cut into frames, so that a caller can change the setpoint, the
+parameters and the arming state between frames, as the MAVLink endpoint does when messages
+arrive. Each frame is a whole number of physics steps (default 10 ms = one position-loop
+period at 100 Hz), run by one compiled call.
+
+What differs from ``fly_target``, because a vehicle is not a scored experiment:
+
+- a **ground** at ``ground_z_m`` (local NED, down positive): below it the vehicle cannot go;
+  while the rotors do not carry its weight it stands level and still (yaw kept);
+- **disarmed** or idling on the ground the motors get no command (rotors at minimum speed,
+  controller memory reset); the cascade runs only while ``controller_active``;
+- a setpoint axis may be **free** (``position_valid`` False): its position error is zeroed as
+  PX4 does for a NaN position setpoint, leaving velocity control (used for landing);
+- noise and wind are drawn from the seeded generator in blocks as the flight goes on, in the
+  same order and distributions as ``validate``'s tables;
+- an **estimate glitch** (a step added to the position the controller sees, for a time) can be
+  injected, as a failing GPS or EKF reset would.
+
+Frames: world local NED (origin where the estimator started, not where the vehicle stands),
+body FRD, quaternions (w, x, y, z) body -> NED; SI units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from sim.environment import TargetEnvironment
+from sim.px4_autopilot import S_Q_SP, S_SIZE, S_THRUST, parameter_vector, px4_update
+from sim.px4_parameters import CONTROL_PARAMETERS
+from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, biquad, perturb_quaternion
+from sim.target_plant import P_WMAX, P_WMIN, plant_parameters, plant_step, rotor_wrench
+from sim.vehicles import VehicleProfile
+from sim.wind import WindStream
+
+# counters (int64): physics step k, rate tick, next noise row, ground contact steps
+C_STEP, C_TICK, C_NOISE, C_CONTACT = 0, 1, 2, 3
+NOISE_BLOCK_TICKS = 5000
+
+
+@njit(cache=True)
+def _ground_contact(x, ground_z, thrust_n, mass_kg, gravity):
+    """Keep the vehicle on or above the ground; returns True while it rests on it."""
+    if x[2] < ground_z:
+        return False
+    x[2] = ground_z
+    if x[5] > 0.0:
+        x[5] = 0.0
+    tilt_cos = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])
+    if thrust_n * tilt_cos > mass_kg * gravity:
+        return False  # lifting off
+    # standing: level, still, yaw kept
+    yaw = math.atan2(2.0 * (x[6] * x[9] + x[7] * x[8]), 1.0 - 2.0 * (x[8] * x[8] + x[9] * x[9]))
+    x[3] = x[4] = x[5] = 0.0
+    x[6], x[7], x[8], x[9] = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+    x[10] = x[11] = x[12] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _advance(x, steps, h, rate_every, pos_every, att_every, delay, plant, rotor_xy, rotor_dir,
+             wind, noise, gyro_coef, gyro_state, line, ref, position_valid, active, prm,
+             mixer, mem, u, w_cmd, meas, ground_z, glitch, counters, work):
+    """Advance ``steps`` physics steps with the setpoint ``ref`` = [pos (3), vel_ff (3), yaw]
+    held. ``wind`` holds one row per step; ``noise`` rows are used from ``counters[C_NOISE]``."""
+    n_rot = rotor_dir.size
+    for s in range(steps):
+        k = counters[C_STEP]
+        line[k % (delay + 1)] = x[:13]
+        if k % rate_every == 0:
+            d = line[(k - delay) % (delay + 1)] if k >= delay else line[0]
+            nz = noise[counters[C_NOISE]]
+            counters[C_NOISE] += 1
+            for i in range(3):
+                meas[i] = d[i] + nz[N_POS + i]
+                meas[3 + i] = d[3 + i] + nz[N_VEL + i]
+                meas[10 + i] = biquad(gyro_coef, gyro_state, i, d[10 + i] + nz[N_GYRO + i])
+            t = k * h
+            if glitch[0] <= t < glitch[1]:
+                for i in range(3):
+                    meas[i] += glitch[2 + i]
+            q = perturb_quaternion(d[6], d[7], d[8], d[9], nz[N_ATT], nz[N_ATT + 1],
+                                   nz[N_ATT + 2])
+            meas[6], meas[7], meas[8], meas[9] = q[0], q[1], q[2], q[3]
+            if active:
+                sp = ref.copy()
+                for i in range(3):
+                    if position_valid[i] == 0.0:
+                        sp[i] = meas[i]  # PX4: a NaN position setpoint leaves velocity control
+                px4_update(counters[C_TICK], pos_every, att_every, h * rate_every, meas, sp,
+                           prm, mixer, mem, u)
+                for i in range(n_rot):
+                    w_cmd[i] = max(plant[P_WMAX] * math.sqrt(u[i]), plant[P_WMIN])
+            else:
+                for i in range(n_rot):
+                    u[i] = 0.0
+                    w_cmd[i] = plant[P_WMIN]
+            counters[C_TICK] += 1
+        plant_step(x, h, w_cmd, wind[s], plant, rotor_xy, rotor_dir, work)
+        thrust = rotor_wrench(x, plant, rotor_xy, rotor_dir)[0]
+        if _ground_contact(x, ground_z, thrust, plant[0], plant[4]):
+            counters[C_CONTACT] += 1
+        else:
+            counters[C_CONTACT] = 0
+        counters[C_STEP] += 1
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """What the controller is asked to follow, local NED.
+
+    Attributes:
+        position_ned_m: position setpoint [m].
+        velocity_ned_m_s: velocity feed-forward [m/s].
+        yaw_rad: yaw setpoint [rad].
+        position_valid: per axis; False leaves that axis in velocity control.
+    """
+
+    position_ned_m: tuple[float, float, float]
+    velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+    position_valid: tuple[bool, bool, bool] = (True, True, True)
+
+
+class VehicleModel:
+    """The vehicle's physics and inner control, advanced frame by frame.
+
+    Args:
+        vehicle: profile with rotors.
+        environment: rates, sensors, wind (as ``validate``'s).
+        seed: noise and wind seed.
+        start_ned_m: where the vehicle stands at start (local NED [m]); the ground is at its
+            z.
+        yaw_rad: initial heading [rad].
+        frame_s: frame length [s], a whole number of physics steps.
+    """
+
+    def __init__(self, vehicle: VehicleProfile, environment: TargetEnvironment | None = None,
+                 seed: int = 0, start_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0,
+                 frame_s: float = 0.01) -> None:
+        env = environment or TargetEnvironment()
+        self.vehicle, self.environment = vehicle, env
+        self.h = 1.0 / env.physics_hz
+        self.steps_per_frame = int(round(frame_s / self.h))
+        if self.steps_per_frame < 1 or abs(self.steps_per_frame * self.h - frame_s) > 1e-9:
+            raise ValueError(f"frame_s {frame_s} must be a multiple of the physics step {self.h}")
+        self.frame_s = self.steps_per_frame * self.h
+        self.plant, self.rotor_xy, self.rotor_dir = plant_parameters(vehicle)
+        self.mixer = vehicle.rotors.normalized_mixer()
+        self.gyro_coef = env.sensors.gyro_filter(env.rate_loop_hz)
+        self.rng = np.random.default_rng(seed)
+        self.wind = WindStream(env.wind, self.h, self.rng)
+        self.ground_z_m = float(start_ned_m[2])
+        r = vehicle.rotors
+        self.x = np.zeros(13 + r.count)
+        self.x[0:3] = start_ned_m
+        self.x[6], self.x[9] = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+        self.x[13:] = r.speed_min_rad_s
+        delay = env.delay_steps
+        self.line = np.tile(self.x[:13], (delay + 1, 1))
+        self.gyro_state = np.zeros((3, 2))
+        self.mem = np.zeros(S_SIZE)
+        self.u = np.zeros(r.count)
+        self.w_cmd = np.full(r.count, r.speed_min_rad_s)
+        self.meas = self.x[:13].copy()
+        self.ref = np.zeros(7)
+        self.position_valid = np.ones(3)
+        self.glitch = np.array([math.inf, math.inf, 0.0, 0.0, 0.0])
+        self.counters = np.zeros(4, dtype=np.int64)
+        self.work = np.empty((5, self.x.size))
+        self.noise = env.sensors.noise_table(NOISE_BLOCK_TICKS, self.rng)
+        self.prm = parameter_vector({})
+        self.active = False
+
+    # ------------------------------------------------------------------ inputs
+    def set_parameters(self, values: dict[str, float]) -> None:
+        """The PX4 parameters the cascade flies with (name -> value, PX4 units)."""
+        self.prm = parameter_vector({k: v for k, v in values.items()
+                                     if k in CONTROL_PARAMETERS})
+
+    def set_setpoint(self, sp: Setpoint) -> None:
+        self.ref[0:3] = sp.position_ned_m
+        self.ref[3:6] = sp.velocity_ned_m_s
+        self.ref[6] = sp.yaw_rad
+        self.position_valid[:] = [1.0 if v else 0.0 for v in sp.position_valid]
+
+    def set_active(self, active: bool) -> None:
+        """Run the cascade (armed and flying) or idle the motors (disarmed, or armed on the
+        ground waiting for a take-off); starting resets the controller's memory."""
+        if active and not self.active:
+            self.mem[:] = 0.0
+        self.active = bool(active)
+
+    def inject_glitch(self, start_s: float, duration_s: float, offset_ned_m) -> None:
+        """Add ``offset_ned_m`` to the position the controller sees from ``start_s`` for
+        ``duration_s`` (vehicle time [s])."""
+        self.glitch[:] = [start_s, start_s + duration_s, *offset_ned_m]
+
+    # ------------------------------------------------------------------ stepping
+    def advance_frame(self) -> None:
+        """Advance one frame (``frame_s``)."""
+        env = self.environment
+        steps = self.steps_per_frame
+        ticks = steps // env.rate_every + 1
+        if self.counters[C_NOISE] + ticks > self.noise.shape[0]:
+            rest = self.noise[self.counters[C_NOISE]:]
+            self.noise = np.vstack([rest, env.sensors.noise_table(NOISE_BLOCK_TICKS, self.rng)])
+            self.counters[C_NOISE] = 0
+        _advance(self.x, steps, self.h, env.rate_every, env.position_every, env.attitude_every,
+                 env.delay_steps, self.plant, self.rotor_xy, self.rotor_dir,
+                 self.wind.next(steps), self.noise, self.gyro_coef, self.gyro_state, self.line,
+                 self.ref, self.position_valid, self.active, self.prm, self.mixer, self.mem,
+                 self.u, self.w_cmd, self.meas, self.ground_z_m, self.glitch, self.counters,
+                 self.work)
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def time_s(self) -> float:
+        """Vehicle time since start [s]."""
+        return float(self.counters[C_STEP]) * self.h
+
+    @property
+    def truth(self) -> np.ndarray:
+        """True rigid-body state (13 floats, layout of :mod:`sim.rigid_body`)."""
+        return self.x[:13]
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """What the controller saw last: [pos (3), vel (3), q (4), filtered gyro (3)]."""
+        return self.meas
+
+    @property
+    def motor_commands(self) -> np.ndarray:
+        """Normalized motor commands in [0, 1], PX4's motor order."""
+        return self.u
+
+    @property
+    def thrust_setpoint(self) -> float:
+        """Collective normalized thrust the cascade asks for (0 when idle)."""
+        return float(self.mem[S_THRUST]) if self.active else 0.0
+
+    @property
+    def attitude_setpoint(self) -> np.ndarray:
+        """Attitude setpoint quaternion (w, x, y, z) of the cascade."""
+        return self.mem[S_Q_SP:S_Q_SP + 4]
+
+    @property
+    def on_ground(self) -> bool:
+        """True while the vehicle rests on the ground."""
+        return bool(self.counters[C_CONTACT] > 0)
+
+    @property
+    def ground_contact_s(self) -> float:
+        """How long it has rested on the ground without a break [s]."""
+        return float(self.counters[C_CONTACT]) * self.h
+
+    def specific_force_frd(self) -> np.ndarray:
+        """Accelerometer reading [m/s^2, FRD]: rotor thrust and drag over mass, or the ground's
+        reaction (-g along body z) while standing."""
+        thrust = rotor_wrench(self.x, self.plant, self.rotor_xy, self.rotor_dir)[0]
+        if self.on_ground:
+            return np.array([0.0, 0.0, -self.vehicle.gravity_m_s2])
+        return np.array([0.0, 0.0, -thrust / self.vehicle.mass_kg])
