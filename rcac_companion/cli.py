@@ -170,6 +170,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="output path without suffix (default: logs/params/VEHICLE)")
     export.add_argument("--json", action="store_true", help="print the parameters as JSON")
     export.set_defaults(func=cmd_params_export)
+
+    from rcac_companion.records.commands import add_records_commands
+
+    add_records_commands(sub)  # replay, report
     return parser
 
 

@@ -1,0 +1,99 @@
+"""Terminal tables of replay and report (rich; plain text when stdout is not a terminal).
+
+Position errors in cm, angles in mrad, rates in mrad/s; thrust and torque in their own unit
+(N and N m for our recordings, PX4's normalized [-1, 1] for ULog), as in
+rcac_companion/report_tables.py.
+"""
+
+from __future__ import annotations
+
+from rich import box
+from rich.console import Console
+from rich.table import Table
+
+POSITION = ("x", "y", "z", "horizontal")
+SCALE = {"m": (100.0, "cm"), "rad": (1e3, "mrad"), "rad/s": (1e3, "mrad/s")}
+
+
+def _value(v: float | None, scale: float = 1.0, fmt: str = ".2f") -> str:
+    return "—" if v is None else format(v * scale, fmt)
+
+
+def _axis_unit(axis: str) -> str:
+    return "m" if axis in POSITION else "rad"
+
+
+def _stats_table(title: str, stats: dict, units: dict[str, str]) -> Table:
+    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    for col in ("axis", "RMS", "max", "p95", "samples"):
+        table.add_column(col, justify="left" if col == "axis" else "right")
+    for axis in stats["rms"]:
+        scale, unit = SCALE.get(units[axis], (1.0, units[axis]))
+        fmt = ".2f" if units[axis] in SCALE else ".4g"
+        table.add_row(f"{axis} [{unit}]", *(_value(stats[k][axis], scale, fmt)
+                                            for k in ("rms", "max", "p95")),
+                      str(stats.get("samples_per_axis", {}).get(axis, "")))
+    return table
+
+
+def print_replay(result: dict, out_dir, n_plots: int) -> None:
+    """The statistics of one replayed flight, its segments, and what is unavailable."""
+    console = Console()
+    window = result["window"]
+    scope = (f"window {window[0]:g}-{window[1]:g} s" if window
+             else "airborne, finite setpoint")
+    console.print(f"[bold]{result['file']}[/bold] ({result['kind']}): {result['source']}; "
+                  f"{result['samples']} samples, {result['duration_s']:.1f} s scored ({scope})")
+    units = {axis: _axis_unit(axis) for axis in result["rms"]}
+    console.print(_stats_table("position and yaw error", result, units))
+    for key, title in (("attitude", "attitude error"), ("rates", "body-rate error")):
+        if result[key] is not None:
+            console.print(_stats_table(title, result[key], result[key]["units"]))
+    act = result["actuation"]
+    if act is not None:
+        parts = [f"{k} {_value(v, 1.0, '.4g')} {act['units'][k]}" for k, v in act["rms"].items()]
+        console.print("RMS " + ", ".join(parts))
+    segments = [s for s in result["segments"] if s["samples"]]
+    if segments:
+        table = Table(title="per segment (RMS; position cm, yaw mrad)", box=box.SIMPLE_HEAD,
+                      padding=(0, 0, 0, 1))
+        for col in ("segment", "from [s]", "to [s]", "samples", "x", "y", "z", "xy", "yaw"):
+            table.add_column(col, justify="left" if col == "segment" else "right")
+        for s in segments:
+            changed = len(s.get("changed", {}))
+            name = s["name"] if s["kind"] == "mode" else f"{s['name']} ({changed} changed)"
+            table.add_row(name, f"{s['start_s']:.1f}", f"{s['end_s']:.1f}", str(s["samples"]),
+                          *(_value(s["rms"][a], 100.0) for a in POSITION),
+                          _value(s["rms"]["yaw"], 1e3))
+        console.print(table)
+    for key, reason in result["unavailable"].items():
+        console.print(f"[dim]unavailable {key}: {reason}[/dim]")
+    if result["recovery"] is not None:
+        console.print(f"recovery: {result['recovery']['note']}")
+    console.print(f"replay.json and {n_plots} figures in {out_dir}")
+
+
+def print_report(doc: dict, out_dir, n_plots: int) -> None:
+    """Flights side by side: RMS per axis, yaw, thrust and torque."""
+    console = Console()
+    table = Table(title="RMS per flight (position cm, yaw mrad; thrust and torque in the "
+                  "flight's unit)", box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    columns = ("x", "y", "z", "horizontal", "yaw", "thrust", "tau_x", "tau_y", "tau_z")
+    table.add_column("flight", no_wrap=True)
+    for col in columns:
+        table.add_column({"horizontal": "xy", "thrust": "T"}.get(col, col), justify="right")
+    table.add_column("unit T / tau")
+    for label, row in doc["flights"].items():
+        rms = row["rms"]
+        cells = [_value(rms.get(a), 100.0) for a in POSITION] + [_value(rms.get("yaw"), 1e3)]
+        cells += [_value(rms.get(a), 1.0, ".4g") for a in columns[5:]]
+        units = row["units"]
+        table.add_row(label, *cells, f"{units.get('thrust', '—')} / {units.get('tau_x', '—')}")
+    console.print(table)
+    for label, row in doc["flights"].items():
+        for key, reason in row["unavailable"].items():
+            if key in columns:
+                console.print(f"[dim]{label}: {key} unavailable: {reason}[/dim]")
+        if row.get("recovery_note"):
+            console.print(f"{label}: {row['recovery_note']}")
+    console.print(f"report.json and {n_plots} figures in {out_dir}")
