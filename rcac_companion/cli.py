@@ -171,6 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--json", action="store_true", help="print the parameters as JSON")
     export.set_defaults(func=cmd_params_export)
 
+    _add_param_steps(psub)
+    _add_fly(sub)
+    _add_sim_vehicle(sub)
+
     from rcac_companion.records.commands import add_records_commands
 
     add_records_commands(sub)  # replay, report
@@ -427,6 +431,366 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
         print_learning_summary(summary, mission.name)
     return 0
+
+
+# ---------------------------------------------------------------------- flight commands
+_fraction = _number(float, 0.0, True, "a number", "a number >= 0")
+
+
+def _geofence(text: str):
+    parts = text.split(",")
+    try:
+        r, h = (float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected RADIUS,HEIGHT in metres, "
+                                         "e.g. 30,20") from None
+    if not (r > 0 and h > 0 and math.isfinite(r) and math.isfinite(h)):
+        raise argparse.ArgumentTypeError(f"{text!r}: radius and height must be positive")
+    return r, h
+
+
+def _triple(text: str):
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected N,E,D in metres")
+    return v
+
+
+def _add_parameter_source(p: argparse.ArgumentParser) -> None:
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--gains", type=Path, default=None, metavar="FILE",
+                       help="gains file to map and upload (default: logs/gains.toml, as "
+                       "learn writes it)")
+    group.add_argument("--params", default=None, metavar="baseline|degraded|FILE",
+                       help="a PX4 parameter set instead: baseline (PX4 v1.15 defaults), "
+                       "degraded (every default gain x 0.5), or a .params / .json file")
+    p.add_argument("--vehicle", default="x500",
+                   help="vehicle profile for the mapping (and the simulated vehicle): x500 "
+                   "(default) or paper")
+    p.add_argument("--clamp", action="store_true",
+                   help="bring mapped values outside PX4's ranges into range, compensated "
+                   "(as validate does); without it they are refused")
+    p.add_argument("--allow-out-of-range", action="store_true",
+                   help="send values outside PX4's ranges as they are, each one reported "
+                   "(PX4 stores them; e.g. the degraded set's MPC_XY_VEL_P_ACC 0.9)")
+    p.add_argument("--mapping", default="matched",
+                   help="gains to PX4: matched (default), structure-aware, one-to-one")
+
+
+def _add_connect(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", default=None, metavar="URL",
+                   help="MAVSDK URL of the vehicle, e.g. udpin://0.0.0.0:14540 (PX4 SITL), "
+                   "serial:///dev/ttyAMA0:921600; default: a simulated vehicle started here")
+    p.add_argument("--connect-timeout", type=_positive_seconds, default=20.0, metavar="S",
+                   help="wait this long for the autopilot to answer (default 20 s)")
+
+
+def _add_fly(sub) -> None:
+    fly = sub.add_parser(
+        "fly", help="upload the gains and fly a mission in offboard mode (simulated vehicle "
+        "unless --connect)",
+        description="Connect to the vehicle (a simulated PX4 started here unless --connect), "
+        "back up and upload the mapped gains with read-back and rollback, take off, fly the "
+        "mission in offboard mode, land; every flight recorded to MCAP.")
+    fly.add_argument("mission", help="waypoint, helix or the path of a mission .toml file")
+    _add_parameter_source(fly)
+    _add_connect(fly)
+    fly.add_argument("--speed-factor", type=_positive_seconds, default=1.0, metavar="F",
+                     help="vehicle seconds per wall second (the simulated vehicle runs at it; "
+                     "give PX4 SITL's own); default 1")
+    fly.add_argument("--feedforward", action="store_true",
+                     help="send the reference velocity with the position (as validate "
+                     "--feedforward); default position only")
+    fly.add_argument("--duration", type=_positive_seconds, default=60.0, metavar="S",
+                     help="mission length [s] (default 60, as validate)")
+    fly.add_argument("--settle", type=_non_negative_seconds, default=10.0, metavar="S",
+                     help="score the tracking error from this mission time on (default 10)")
+    fly.add_argument("--rate", type=_positive_seconds, default=50.0, metavar="HZ",
+                     help="setpoint rate (default 50 Hz)")
+    fly.add_argument("--max-error", type=_positive_seconds, default=2.0, metavar="M",
+                     help="abort when the tracking error exceeds this (default 2 m)")
+    fly.add_argument("--geofence", type=_geofence, default=(30.0, 20.0), metavar="R,H",
+                     help="abort outside this cylinder about home: radius, height [m] "
+                     "(default 30,20); a mission that leaves it is refused before take-off")
+    fly.add_argument("--link-loss", choices=("land", "hold", "keep"), default="land",
+                     help="what PX4 does if the link is lost, set for the flight and restored "
+                     "after: land (NAV_DLL_ACT 3, default), hold (1), keep the vehicle's")
+    fly.add_argument("--health-timeout", type=_positive_seconds, default=90.0, metavar="S",
+                     help="wait this long for a healthy, armable vehicle (default 90 s)")
+    fly.add_argument("--dry-run", action="store_true",
+                     help="connect, print the parameter diff, upload nothing, do not fly")
+    fly.add_argument("--restore-after", action="store_true",
+                     help="put the backed-up gains back after landing")
+    fly.add_argument("--record", type=Path, default=None, metavar="PATH",
+                     help="recording file (default logs/flights/<UTC time>-<mission>.mcap)")
+    fly.add_argument("--no-record", action="store_true", help="do not record the flight")
+    fly.add_argument("--rerun", default=None, metavar="SPEC",
+                     help="live view: spawn, serve[:PORT], connect:URL or save:FILE.rrd")
+    fly.add_argument("--seed", type=int, default=0,
+                     help="the simulated vehicle's noise seed (default 0)")
+    fly.add_argument("--json", action="store_true", help="print the summary as JSON")
+    fly.set_defaults(func=cmd_fly)
+
+
+def _add_sim_vehicle(sub) -> None:
+    sv = sub.add_parser(
+        "sim-vehicle", help="run the simulated PX4 vehicle (for QGroundControl, MAVProxy, "
+        "pymavlink, MAVSDK)",
+        description="A simulated PX4 v1.15 vehicle on MAVLink/UDP, as PX4 SITL: it sends to "
+        "14550 (ground station) and 14540 (API/offboard) on 127.0.0.1 from 18570 and 14580, "
+        "shifted by --instance, and answers whoever talks to it.")
+    sv.add_argument("--speed-factor", type=_positive_seconds, default=1.0, metavar="F",
+                    help="vehicle seconds per wall second (default 1)")
+    sv.add_argument("--vehicle", default="x500", help="x500 (default) or paper")
+    sv.add_argument("--seed", type=int, default=0, help="noise, wind and packet-loss seed")
+    sv.add_argument("--instance", type=int, default=0, metavar="N",
+                    help="shift every port by N, as PX4 SITL instances do (default 0)")
+    sv.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                    help="address to bind (default 127.0.0.1; 0.0.0.0 to accept other hosts)")
+    sv.add_argument("--remote", default="127.0.0.1", metavar="ADDR",
+                    help="where to send until someone talks to us (default 127.0.0.1)")
+    sv.add_argument("--boot-time", type=_non_negative_seconds, default=5.0, metavar="S",
+                    help="vehicle time until GPS and estimator are healthy (default 5 s)")
+    sv.add_argument("--start", type=_triple, default=(-0.5, -0.3, 1.5), metavar="N,E,D",
+                    help="where it stands in PX4's local frame (default -0.5,-0.3,1.5)")
+    faults = sv.add_argument_group("faults")
+    faults.add_argument("--packet-loss", type=_fraction, default=0.0, metavar="P",
+                        help="drop each packet, both ways, with probability P")
+    faults.add_argument("--latency", type=_non_negative_seconds, default=0.0, metavar="S",
+                        help="delay each packet, both ways, by S (vehicle time)")
+    faults.add_argument("--cut-link-at", type=_non_negative_seconds, default=None,
+                        metavar="S", help="cut both links at vehicle time S")
+    faults.add_argument("--cut-link-for", type=_positive_seconds, default=math.inf,
+                        metavar="S", help="for S seconds (default: for good)")
+    faults.add_argument("--refuse-param", action="append", default=[], metavar="NAME",
+                        help="refuse PARAM_SET of NAME (the old value is echoed); repeatable")
+    faults.add_argument("--glitch-at", type=_non_negative_seconds, default=None, metavar="S",
+                        help="add an estimate glitch at vehicle time S")
+    faults.add_argument("--glitch-offset", type=_triple, default=(3.0, 0.0, 0.0),
+                        metavar="N,E,D", help="its position offset (default 3,0,0 m)")
+    faults.add_argument("--glitch-duration", type=_positive_seconds, default=2.0, metavar="S",
+                        help="its length (default 2 s)")
+    sv.add_argument("--stats", type=Path, default=None, metavar="FILE",
+                    help="write the run's statistics (JSON) here on exit")
+    sv.set_defaults(func=cmd_sim_vehicle)
+
+
+def _add_param_steps(psub) -> None:
+    for name, helptext in (
+            ("diff", "compare the vehicle's parameters with a gains file or parameter set"),
+            ("upload", "back up, upload with read-back, roll back on failure"),
+            ("backup", "save the vehicle's parameters to a QGroundControl .params file"),
+            ("restore", "write a .params backup back to the vehicle, verified")):
+        p = psub.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:])
+        if name == "restore":
+            p.add_argument("backup", type=Path, help="the .params file (a fly backup)")
+            p.add_argument("--vehicle", default="x500", help="simulated vehicle profile when "
+                           "no --connect (default x500)")
+        elif name == "backup":
+            p.add_argument("--all", action="store_true",
+                           help="every parameter the vehicle has (default: the gains)")
+            p.add_argument("--out", type=Path, default=None, metavar="FILE",
+                           help="default logs/params/backup-<UTC time>.params")
+            p.add_argument("--vehicle", default="x500", help="simulated vehicle profile when "
+                           "no --connect (default x500)")
+        else:
+            _add_parameter_source(p)
+            if name == "upload":
+                p.add_argument("--backup", type=Path, default=None, metavar="FILE",
+                               help="default logs/params/backup-<UTC time>.params")
+        _add_connect(p)
+        p.add_argument("--json", action="store_true", help="print the result as JSON")
+        p.set_defaults(func=cmd_params_step, params_step=name)
+
+
+def _say(args: argparse.Namespace):
+    def say(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    return say
+
+
+def _parameter_source(args: argparse.Namespace, vehicle):
+    from rcac_companion.flight.session import (
+        PARAMETER_SETS,
+        file_parameters,
+        gains_parameters,
+        named_parameters,
+    )
+
+    if args.params is not None:
+        if args.params in PARAMETER_SETS:
+            return named_parameters(args.params, vehicle)
+        path = Path(args.params)
+        if not path.is_file():
+            raise RcacError(f"--params {args.params}: not baseline, degraded or a file")
+        return file_parameters(path)
+    return gains_parameters(_gains_path(args.gains), vehicle, args.clamp, args.mapping)
+
+
+def _run_async(coro):
+    import asyncio
+
+    try:
+        return asyncio.run(coro)
+    except KeyboardInterrupt:
+        raise RcacError("interrupted a second time: stopped at once; check the vehicle "
+                        "(it is in PX4's Hold or Land mode, not offboard)") from None
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    from rcac_companion.flight.connection import parse_connection_url
+    from rcac_companion.flight.display import print_flight_summary
+    from rcac_companion.flight.offboard_flight import FlightPlan, Geofence
+    from rcac_companion.flight.session import FlyRequest, flight_stem, fly_session
+    from rcac_companion.missions import load_mission
+    from rcac_companion.paths import logs_dir
+
+    mission = load_mission(args.mission)
+    vehicle = _vehicle(args.vehicle)
+    if args.connect is not None:
+        parse_connection_url(args.connect)  # a bad URL is one line, before anything else
+    source = _parameter_source(args, vehicle)
+    plan = FlightPlan(mission, duration_s=args.duration, settle_s=args.settle,
+                      rate_hz=args.rate, feedforward=args.feedforward,
+                      speed_factor=args.speed_factor, max_error_m=args.max_error,
+                      geofence=Geofence(*args.geofence))
+    stem = flight_stem(logs_dir(), mission.name)
+    record_path = None if args.no_record else (args.record or stem.with_suffix(".mcap"))
+    if record_path is not None:
+        _writable_folder(record_path.parent)
+    _writable_folder(stem.parent)
+    if args.rerun:
+        from rcac_companion.records.live import parse_rerun_spec
+
+        parse_rerun_spec(args.rerun)
+    say = _say(args)
+    if args.gains is None and args.params is None:
+        say(f"gains: {_gains_path(None)} (the last learn)")
+    for note in source.notes:
+        if note.startswith("CLAMPED"):
+            say(note)
+    req = FlyRequest(plan=plan, source=source, vehicle=vehicle, connect_url=args.connect,
+                     out_stem=stem, record=record_path is not None, record_path=record_path,
+                     rerun=args.rerun, dry_run=args.dry_run, restore_after=args.restore_after,
+                     allow_out_of_range=args.allow_out_of_range,
+                     link_loss=args.link_loss, health_timeout_s=args.health_timeout,
+                     connect_timeout_s=args.connect_timeout,
+                     sim_args=["--seed", str(args.seed)], say=say)
+    summary = _run_async(fly_session(req))
+    if args.json:
+        print(json.dumps(_json_safe(summary), indent=2))
+    elif summary["result"] == "dry-run":
+        from rcac_companion.report_tables import print_parameter_diff
+
+        print_parameter_diff(summary["diff"], summary["parameters"])
+    else:
+        print_flight_summary(summary)
+    if summary["result"] == "aborted":
+        print(f"rcac-companion: error: flight aborted: {summary['reason']}", file=sys.stderr)
+        return EXIT_FAILURE
+    return 0
+
+
+def _json_safe(doc):
+    """NaN and infinities as null, numpy numbers as floats (JSON has neither)."""
+    if isinstance(doc, dict):
+        return {k: _json_safe(v) for k, v in doc.items()}
+    if isinstance(doc, list | tuple):
+        return [_json_safe(v) for v in doc]
+    if isinstance(doc, float) or hasattr(doc, "item"):
+        v = float(doc)
+        return v if math.isfinite(v) else None
+    return doc
+
+
+def cmd_sim_vehicle(args: argparse.Namespace) -> int:
+    from sim.mavlink_link import LinkFaults
+    from sim.mavlink_vehicle import Glitch, SimVehicleConfig, run_vehicle
+
+    vehicle = _vehicle(args.vehicle)
+    try:
+        faults = LinkFaults(args.packet_loss, args.latency, args.cut_link_at, args.cut_link_for)
+        glitch = (None if args.glitch_at is None else
+                  Glitch(args.glitch_at, args.glitch_duration, args.glitch_offset))
+        config = SimVehicleConfig(vehicle, seed=args.seed, speed_factor=args.speed_factor,
+                                  instance=args.instance, bind_address=args.bind,
+                                  remote_address=args.remote, boot_s=args.boot_time,
+                                  start_ned_m=args.start, faults=faults,
+                                  refuse_parameters=tuple(args.refuse_param), glitch=glitch,
+                                  stats_path=args.stats)
+    except ValueError as exc:
+        raise RcacError(str(exc)) from None
+    unknown = [n for n in args.refuse_param if n not in _px4_names()]
+    if unknown:
+        raise RcacError(f"--refuse-param: unknown parameter(s) {', '.join(unknown)}")
+    run_vehicle(config, announce=lambda line: print(line, flush=True))
+    return 0
+
+
+def _px4_names():
+    from sim.px4_parameters import PX4_PARAMETERS
+
+    return PX4_PARAMETERS
+
+
+def cmd_params_step(args: argparse.Namespace) -> int:
+    from datetime import UTC, datetime
+
+    from rcac_companion.flight import param_commands as pc
+    from rcac_companion.flight.connection import parse_connection_url
+    from rcac_companion.flight.session import file_parameters
+    from rcac_companion.paths import logs_dir
+
+    if args.connect is not None:
+        parse_connection_url(args.connect)
+    say = _say(args)
+    step = args.params_step
+    vehicle = _vehicle(args.vehicle)
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    default_backup = logs_dir() / "params" / f"backup-{stamp}.params"
+    if step == "restore":
+        source = file_parameters(args.backup)
+        work = lambda ap: pc.restore(ap, source)  # noqa: E731
+    elif step == "backup":
+        out = args.out or default_backup
+        _writable_folder(out.parent)
+        names = None if args.all else [n for n in _gain_upload_names()]
+        work = lambda ap: pc.backup(ap, names, out, vehicle.name)  # noqa: E731
+    else:
+        source = _parameter_source(args, vehicle)
+        if step == "diff":
+            work = lambda ap: pc.diff(ap, source)  # noqa: E731
+        else:
+            from rcac_companion.flight.session import check_values
+
+            check_values(source, args.allow_out_of_range, say)
+            backup = args.backup or default_backup
+            _writable_folder(backup.parent)
+            work = lambda ap: pc.upload(ap, source, backup, vehicle.name, say)  # noqa: E731
+    doc = _run_async(pc.with_autopilot(args.connect, vehicle.name, say, work,
+                                       args.connect_timeout))
+    if args.json:
+        print(json.dumps(_json_safe(doc), indent=2))
+    elif "diff" in doc:
+        from rcac_companion.report_tables import print_parameter_diff
+
+        print_parameter_diff(doc["diff"], doc.get("parameters", ""))
+    for key in ("params_backup", "restored", "uploaded"):
+        if key in doc and not args.json:
+            value = doc[key]
+            print(f"{key.replace('_', ' ')}: "
+                  f"{value if isinstance(value, str) else len(value)}")
+    return 0
+
+
+def _gain_upload_names() -> list[str]:
+    from sim.px4_parameters import GAIN_PARAMETERS
+
+    return [*GAIN_PARAMETERS, "MC_ROLLRATE_K", "MC_PITCHRATE_K", "MC_YAWRATE_K"]
 
 
 def main(argv: list[str] | None = None) -> int:

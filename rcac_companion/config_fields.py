@@ -21,6 +21,8 @@ def read_toml(path: Path, error: type[Exception]) -> dict[str, Any]:
         raise error(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file in UTF-8 (TOML must be)") from None
     except OSError as exc:
         raise error(f"{path}: cannot read: {exc.strerror}") from None
 

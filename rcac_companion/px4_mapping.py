@@ -284,8 +284,11 @@ def px4_physical(values: dict[str, float], vehicle: VehicleProfile) -> dict[str,
     return out
 
 
-def write_qgc_params(values: dict[str, float], path, vehicle_name: str, comment: str = "") -> None:
-    """QGroundControl ``.params`` file (tab-separated; type 9 = MAV_PARAM_TYPE_REAL32)."""
+def write_qgc_params(values: dict[str, float], path, vehicle_name: str, comment: str = "",
+                     types: dict[str, str] | None = None) -> None:
+    """QGroundControl ``.params`` file (tab-separated: vehicle id, component id, name, value,
+    MAV_PARAM_TYPE: 9 REAL32, 6 INT32). Types come from ``types`` or the PX4 table (REAL32 if
+    unknown); REAL32 values are written as the float32 PX4 stores."""
     lines = [
         "# Onboard parameters for Vehicle 1",
         "#",
@@ -297,21 +300,52 @@ def write_qgc_params(values: dict[str, float], path, vehicle_name: str, comment:
         lines += [f"# {c}" for c in comment.splitlines()]
     lines += ["#", "# Vehicle-Id Component-Id Name Value Type"]
     for name in sorted(values):
-        value32 = float(np.float32(values[name]))
-        lines.append(f"1\t1\t{name}\t{value32!r}\t9")
+        kind = (types or {}).get(name) or (PX4_PARAMETERS[name].mav_type
+                                           if name in PX4_PARAMETERS else "REAL32")
+        if kind == "INT32":
+            lines.append(f"1\t1\t{name}\t{int(values[name])}\t6")
+        else:
+            lines.append(f"1\t1\t{name}\t{float(np.float32(values[name]))!r}\t9")
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
 
 
+QGC_TYPES = {"9": "REAL32", "6": "INT32"}
+
+
+def read_qgc_params_typed(path) -> tuple[dict[str, float], dict[str, str]]:
+    """Read a QGroundControl ``.params`` file: ``(name -> value, name -> "REAL32"|"INT32")``.
+    Malformed lines, non-finite values and other types are refused naming the line."""
+    values, types = {}, {}
+    try:
+        with open(path, encoding="utf-8") as f:
+            lines = f.readlines()
+    except UnicodeDecodeError:
+        raise RcacError(f"{path}: not a text .params file (not UTF-8)") from None
+    except OSError as exc:
+        raise RcacError(f"{path}: cannot read: {exc.strerror}") from None
+    for n, line in enumerate(lines, 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        parts = line.rstrip("\r\n").split("\t")
+        if len(parts) != 5:
+            raise RcacError(f"{path}:{n}: expected 5 tab-separated fields (vehicle, component, "
+                            "name, value, type)")
+        name, text, kind = parts[2], parts[3], parts[4]
+        if kind not in QGC_TYPES:
+            raise RcacError(f"{path}:{n}: {name}: type {kind} is not 9 (REAL32) or 6 (INT32)")
+        try:
+            value = float(text)
+        except ValueError:
+            raise RcacError(f"{path}:{n}: {name}: {text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise RcacError(f"{path}:{n}: {name} = {text}: not finite")
+        values[name], types[name] = value, QGC_TYPES[kind]
+    if not values:
+        raise RcacError(f"{path}: no parameters in the file")
+    return values, types
+
+
 def read_qgc_params(path) -> dict[str, float]:
     """Read a QGroundControl ``.params`` file back (comments skipped)."""
-    out = {}
-    with open(path) as f:
-        for n, line in enumerate(f, 1):
-            if not line.strip() or line.startswith("#"):
-                continue
-            parts = line.rstrip("\n").split("\t")
-            if len(parts) != 5:
-                raise RcacError(f"{path}:{n}: expected 5 tab-separated fields")
-            out[parts[2]] = float(parts[3])
-    return out
+    return read_qgc_params_typed(path)[0]

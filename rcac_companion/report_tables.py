@@ -126,3 +126,19 @@ def print_tune(summary: dict) -> None:
         console.print(f"best point written to {summary['best_hyperparameters']} "
                       f"(rcac-companion learn --hyperparameters {summary['best_hyperparameters']})")
     console.print(f"results: {summary['results']}")
+
+
+def print_parameter_diff(rows: list[dict], label: str) -> None:
+    """The parameters an upload would change: name, the vehicle's value, the new one."""
+    from rich import box
+
+    console = Console()
+    table = Table(title=f"parameters: vehicle -> {label}", box=box.SIMPLE_HEAD)
+    for col in ("parameter", "vehicle", "new", ""):
+        table.add_column(col, justify="left" if col == "parameter" else "right")
+    for r in rows:
+        cur = "-" if r["current"] is None else f"{r['current']:.6g}"
+        table.add_row(r["name"], cur, f"{r['target']:.6g}", "changes" if r["changes"] else "")
+    console.print(table)
+    n = sum(r["changes"] for r in rows)
+    console.print(f"{n} of {len(rows)} parameters would change")

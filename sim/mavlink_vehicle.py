@@ -26,6 +26,14 @@ recorded real PX4 v1.15.2 SITL session shows (``../shared/data/px4-sitl/``):
 - PING requests answered, TIMESYNC requests answered; mission, fence and rally lists reported
   empty (MISSION_COUNT 0).
 
+Departures from PX4, for a simulator that runs faster than real time: the data-link-loss
+timeout COM_DL_LOSS_T is counted in wall seconds (clients send heartbeats at 1 Hz of wall
+time); a link streams only HEARTBEAT until a ground station or companion has sent it a
+message (every client does: QGroundControl, MAVProxy and MAVSDK answer the first heartbeat),
+and STATUSTEXT starts there then too (PX4 streams to its default partner from boot and
+waits for a heartbeat before STATUSTEXT). The first saves the simulator most of its work
+when only one link is used.
+
 Time: vehicle time runs at ``speed_factor`` times wall time (as PX4 SITL's lock-step speed
 factor); everything the vehicle does (rates, timeouts, faults) is on vehicle time. The loop is
 one thread: wait for packets until the next frame is due, then advance the physics one frame
@@ -80,11 +88,10 @@ from sim.vehicle_model import VehicleModel
 from sim.vehicles import VehicleProfile
 
 FRAME_S = 0.01
-MAX_LAG_S = 0.25  # wall seconds behind schedule before the clock is re-based
+MAX_LAG_S = 1.0  # wall seconds behind schedule before the clock is re-based (a suspend)
 FTP_ACK, FTP_NAK = 128, 129
 FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
 FTP_OPEN_LIST_OPS = (3, 4, 6, 11, 14, 15)  # list, open (ro, wo), create, crc32, burst read
-GCS_TYPES = (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
 POSITION_IGNORE, VELOCITY_IGNORE, YAW_IGNORE = 0x7, 0x38, 0x400
 
 
@@ -200,7 +207,8 @@ class SimulatedVehicle:
                                   frame_s=FRAME_S)
         self._flown = {n: float(self.table[n]) for n in CONTROL_PARAMETERS}
         self.model.set_parameters(self._flown)
-        self.commander = Commander(self.table, config.boot_s, self._statustext)
+        self.commander = Commander(self.table, config.boot_s, self._statustext,
+                                   heartbeat_time_scale=config.speed_factor)
         self.commander.ground_z_m = config.start_ned_m[2]
         if config.glitch is not None:
             g = config.glitch
@@ -224,6 +232,7 @@ class SimulatedVehicle:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._airborne_s = 0.0
+        self._run_started = (time.monotonic(), time.process_time())
         self._statustext_id = 0
         self._texts: list[tuple[int, str]] = []
         self.stats = {"frames": 0, "overruns": 0, "setpoints_wall_s": [], "commands": [],
@@ -257,6 +266,7 @@ class SimulatedVehicle:
         speed = self.config.speed_factor
         socks = {link.sock: link for link in self.links.values()}
         wall0 = time.monotonic()
+        self._run_started = (wall0, time.process_time())
         cpu0, cpu_wall0 = time.process_time(), wall0
         frames = 0
         try:
@@ -298,7 +308,9 @@ class SimulatedVehicle:
         doc["parameters"] = self.table.as_dict()
         doc["refused_sets"] = self.params.sets_refused
         doc["vehicle_time_s"] = self.time_s
-        doc["cpu_percent"] = self.load_percent
+        wall0, cpu0 = self._run_started
+        doc["run_wall_s"] = time.monotonic() - wall0
+        doc["run_cpu_s"] = time.process_time() - cpu0
         tmp = Path(str(path) + ".tmp")
         tmp.write_text(json.dumps(doc))
         os.replace(tmp, path)
@@ -323,9 +335,13 @@ class SimulatedVehicle:
         m.set_active(c.s.controller_active)
         m.advance_frame()
         t = self.time_s
+        self.telemetry.new_frame()
         for name, link in self.links.items():
             link.now = t
-            for msgid in self.streams[name].due(t):
+            due = self.streams[name].due(t)
+            if name not in self.connected:  # nobody there yet: heartbeats only
+                due = [m for m in due if m == mavlink.MAVLINK_MSG_ID_HEARTBEAT]
+            for msgid in due:
                 msg = self.telemetry.build(msgid)
                 if msg is not None:
                     link.send(msg)
@@ -344,6 +360,11 @@ class SimulatedVehicle:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             return
+        if msg.get_srcSystem() != 1 and link.name not in self.connected:
+            # PX4 starts sending STATUSTEXT on a link with a ground station's first heartbeat;
+            # here with its first message of any kind (MAVSDK's first heartbeat can come a
+            # second after its first command, which at a speed factor is a whole take-off)
+            self.connected.add(link.name)
         handler = self._handlers.get(kind)
         if handler is None:
             return
@@ -360,10 +381,8 @@ class SimulatedVehicle:
                 and getattr(msg, "target_component", 1) in (0, 1))
 
     def _on_heartbeat(self, link: Link, msg) -> None:
-        if msg.type in GCS_TYPES and msg.get_srcSystem() != 1:
-            self.connected.add(link.name)
-            if msg.type == mavlink.MAV_TYPE_GCS:
-                self.commander.gcs_heartbeat(self.time_s)
+        if msg.type == mavlink.MAV_TYPE_GCS and msg.get_srcSystem() != 1:
+            self.commander.gcs_heartbeat(self.time_s)
 
     def _on_param_request_list(self, link: Link, msg) -> None:
         if self._for_us(msg):

@@ -160,11 +160,17 @@ class Commander:
         boot_s: vehicle time after which the estimator and GPS are healthy [s].
         statustext: called with ``(severity, text)`` for PX4's STATUSTEXT messages
             (MAV_SEVERITY numbers: 2 critical, 4 warning, 6 info).
+        heartbeat_time_scale: COM_DL_LOSS_T is multiplied by this. Ground stations and
+            MAVSDK send heartbeats at 1 Hz of *wall* time whatever the simulator's speed
+            factor, so with a speed factor F a vehicle-time timeout would see a heartbeat only
+            every F vehicle seconds; the vehicle passes F, making the check wall-time.
     """
 
-    def __init__(self, parameters: dict[str, float], boot_s: float, statustext) -> None:
+    def __init__(self, parameters: dict[str, float], boot_s: float, statustext,
+                 heartbeat_time_scale: float = 1.0) -> None:
         self.p = parameters
         self.boot_s = boot_s
+        self.heartbeat_time_scale = heartbeat_time_scale
         self.say = statustext
         self.s = CommanderState()
         self.offboard: OffboardSetpoint | None = None
@@ -320,7 +326,7 @@ class Commander:
         if s.mode is Mode.OFFBOARD and not self._offboard_fresh(t):
             action = _OBL_ACTION.get(int(self.p["COM_OBL_RC_ACT"]), POSITION_HOLD)
             self._trigger(t, est, action, "offboard signal lost")
-        timeout = float(self.p["COM_DL_LOSS_T"])
+        timeout = float(self.p["COM_DL_LOSS_T"]) * self.heartbeat_time_scale
         last = s.last_gcs_heartbeat_s
         if not s.link_lost and last is not None and t - last > timeout:
             s.link_lost = True

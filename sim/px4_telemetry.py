@@ -105,6 +105,7 @@ class Px4Telemetry:
     def __init__(self, vehicle) -> None:
         self.v = vehicle
         self.ping_seq = 0
+        self._euler = None
         self.builders = {message_id(name): getattr(self, name.lower())
                          for name in set(API_RATES_HZ) | set(GCS_RATES_HZ)
                          | {"AUTOPILOT_VERSION"}}
@@ -125,9 +126,19 @@ class Px4Telemetry:
     def _us(self) -> int:
         return int(self.v.time_s * 1e6)
 
+    def new_frame(self) -> None:
+        """Forget what was computed for the last frame."""
+        self._euler = None
+
     def _est(self):
         e = self.v.model.estimate
         return e[0:3], e[3:6], e[6:10], e[10:13]
+
+    def _attitude(self) -> tuple[float, float, float]:
+        """Roll, pitch, yaw of the estimate, once per frame."""
+        if self._euler is None:
+            self._euler = quat_to_euler(self.v.model.estimate[6:10])
+        return self._euler
 
     # -------------------------------------------------------------- messages
     def heartbeat(self):
@@ -152,8 +163,8 @@ class Px4Telemetry:
             0, 0, 0, 0, 0, 0, 1)
 
     def attitude(self):
-        _, _, q, w = self._est()
-        r, p, y = quat_to_euler(q)
+        _, _, _, w = self._est()
+        r, p, y = self._attitude()
         return mavlink.MAVLink_attitude_message(self._ms, r, p, y, w[0], w[1], w[2])
 
     def attitude_quaternion(self):
@@ -175,10 +186,10 @@ class Px4Telemetry:
             mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100)
 
     def global_position_int(self):
-        p, v, q, _ = self._est()
+        p, v, _, _ = self._est()
         lat, lon, alt = ned_to_geodetic(*p)
         home = self.v.commander.s.home_ned_m
-        hdg = (math.degrees(quat_to_euler(q)[2]) % 360.0) * 100.0
+        hdg = (math.degrees(self._attitude()[2]) % 360.0) * 100.0
         return mavlink.MAVLink_global_position_int_message(
             self._ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
             int(round((home[2] - p[2]) * 1000.0)), int(round(v[0] * 100)),
@@ -229,8 +240,8 @@ class Px4Telemetry:
         return mavlink.MAVLink_timesync_message(0, self._us * 1000)
 
     def vfr_hud(self):
-        p, v, q, _ = self._est()
-        hdg = int(math.degrees(quat_to_euler(q)[2]) % 360.0)
+        p, v, _, _ = self._est()
+        hdg = int(math.degrees(self._attitude()[2]) % 360.0)
         throttle = int(round(100 * self.v.model.thrust_setpoint))
         return mavlink.MAVLink_vfr_hud_message(0.0, math.hypot(v[0], v[1]), hdg, throttle,
                                                ORIGIN_ALT_M - p[2], -v[2])

@@ -1,0 +1,596 @@
+"""A mission flown in PX4 offboard mode, with the aborts that keep it safe.
+
+Phases, on flight time: the vehicle's own clock (:class:`FlightClock`), so that a simulator
+that falls behind its speed factor, or a link that delays, never shifts the reference
+against the vehicle.
+
+1. **arm and take off** to the mission's ``start_altitude_m`` above where the vehicle stands
+   (PX4's local z is not zero on the ground: the mission's origin is the ground position
+   measured before arming, raised by the start altitude); PX4's Takeoff mode, then Hold;
+2. **offboard**: a position setpoint at the hover point first (PX4 refuses offboard without
+   a stream), ``OffboardAsync.start``, then a straight line at ``transfer_speed_m_s`` to the
+   mission's start point r(0) and a hold of ``hold_s``;
+3. **mission**: the reference r(t) + origin streamed at ``rate_hz`` for ``duration_s``,
+   position only, or with the reference velocity as feed-forward (``feedforward``, as
+   ``validate --feedforward``); the tracking error (estimate minus reference at the time of
+   the estimate) is scored over mission time [settle_s, duration_s], as ``validate`` scores;
+4. **Hold, land**, wait for PX4's landing detection and auto-disarm.
+
+Aborts, checked at every setpoint and while waiting: the link (no position estimate for
+``link_timeout_s`` of flight time, or MAVSDK reports it lost), the geofence (estimate farther
+from home than the fence), the tracking error (above ``max_error_m``), and a stop request
+(Ctrl-C, SIGTERM). With a live link an abort leaves offboard for Hold at once, then lands and
+waits for the disarm: the vehicle is never left in offboard without a stream. Without a link
+the stream stops and PX4's own failsafes take over (offboard loss, then data link loss); the
+flight ends with that said.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rcac_companion.errors import RcacError
+from rcac_companion.missions import Mission, reference
+
+PHASES = ("connect", "parameters", "takeoff", "transfer", "mission", "landing", "done")
+
+
+class FlightAbort(RcacError):
+    """A flight stopped before its end; ``reason`` says why."""
+
+    def __init__(self, reason: str, link_lost: bool = False) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.link_lost = link_lost
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """A cylinder about home: ``radius_m`` horizontally, up to ``height_m`` above it."""
+
+    radius_m: float
+    height_m: float
+
+    def __post_init__(self) -> None:
+        if not (self.radius_m > 0.0 and self.height_m > 0.0):
+            raise RcacError(f"geofence radius and height must be positive, got "
+                            f"{self.radius_m:g}, {self.height_m:g}")
+
+    def outside(self, offset_from_home_ned_m) -> str:
+        """Why a point (NED from home [m]) is outside, or '' if it is inside."""
+        n, e, d = offset_from_home_ned_m
+        dist = math.hypot(n, e)
+        if dist > self.radius_m:
+            return f"{dist:.1f} m from home (geofence radius {self.radius_m:g} m)"
+        if -d > self.height_m:
+            return f"{-d:.1f} m above home (geofence height {self.height_m:g} m)"
+        return ""
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    """How to fly a mission.
+
+    Attributes:
+        mission: the reference trajectory (local NED from the mission origin).
+        duration_s: mission length [s] (flight time).
+        settle_s: the score starts this long into the mission [s].
+        rate_hz: setpoint rate [Hz] (flight time).
+        feedforward: send the reference velocity with the position.
+        speed_factor: flight seconds per wall second (1 for a real vehicle).
+        transfer_speed_m_s: speed to the start point [m/s].
+        hold_s: hold at the start point before the mission [s].
+        max_error_m: abort when the tracking error exceeds this [m].
+        geofence: the fence about home.
+        link_timeout_s: no position estimate for this long (flight time) is a lost link [s].
+        takeoff_timeout_s, landing_timeout_s: flight-time limits of those phases [s].
+    """
+
+    mission: Mission
+    duration_s: float = 60.0
+    settle_s: float = 10.0
+    rate_hz: float = 50.0
+    feedforward: bool = False
+    speed_factor: float = 1.0
+    transfer_speed_m_s: float = 1.0
+    hold_s: float = 3.0
+    max_error_m: float = 2.0
+    geofence: Geofence = field(default_factory=lambda: Geofence(30.0, 20.0))
+    link_timeout_s: float = 2.0
+    takeoff_timeout_s: float = 40.0
+    landing_timeout_s: float = 90.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration_s) and 0.0 < self.duration_s <= 3600.0):
+            raise RcacError(f"flight duration must be in (0, 3600] s, got {self.duration_s:g}")
+        if not 0.0 <= self.settle_s < self.duration_s:
+            raise RcacError(f"settle time {self.settle_s:g} s must be shorter than the flight "
+                            f"({self.duration_s:g} s)")
+        if not 1.0 <= self.rate_hz <= 200.0:
+            raise RcacError(f"setpoint rate must be in [1, 200] Hz, got {self.rate_hz:g}")
+        if not 0.01 <= self.speed_factor <= 100.0:
+            raise RcacError(f"speed factor must be in [0.01, 100], got {self.speed_factor:g}")
+        if not self.max_error_m > 0.0:
+            raise RcacError(f"tracking error limit must be positive, got {self.max_error_m:g}")
+
+    def reference(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Mission reference at mission time ``t_s``: position and velocity, NED from the
+        mission origin [m, m/s]."""
+        r = reference(int(self.mission.kind), self.mission.params, float(t_s))
+        return np.array(r[:3]), np.array(r[3:])
+
+    def check_geofence(self) -> None:
+        """Refuse, before take-off, a mission that would leave the fence: every reference
+        point of the flight, raised to the start altitude, and the take-off point."""
+        alt = self.mission.start_altitude_m
+        ts = np.linspace(0.0, self.duration_s, int(self.duration_s * 10) + 2)
+        for t in ts:
+            pos, _ = self.reference(t)
+            why = self.geofence.outside(pos + np.array([0.0, 0.0, -alt]))
+            if why:
+                raise RcacError(f"mission {self.mission.name!r} leaves the geofence at "
+                                f"t = {t:.1f} s: {why}; refused before take-off")
+        if alt > self.geofence.height_m:
+            raise RcacError(f"start altitude {alt:g} m is above the geofence height "
+                            f"{self.geofence.height_m:g} m")
+
+
+@dataclass
+class FlightSamples:
+    """What the flight saw, on flight time [s] (NED, rad)."""
+
+    t: list = field(default_factory=list)          # estimate times
+    position: list = field(default_factory=list)   # estimate
+    velocity: list = field(default_factory=list)
+    mission_t: list = field(default_factory=list)  # mission time of the error samples
+    error_t: list = field(default_factory=list)    # their flight time
+    error: list = field(default_factory=list)      # estimate - reference (mission only)
+    yaw: list = field(default_factory=list)
+    yaw_error: list = field(default_factory=list)
+    setpoint_t: list = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v, dtype=float) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class FlightOutcome:
+    """The end of a flight: ``result`` "completed" or "aborted", with the reason, the
+    phases reached, the samples and the scored RMS (None if the mission did not get past
+    the settle time)."""
+
+    result: str
+    reason: str | None
+    phase: str
+    samples: FlightSamples
+    rms: dict | None
+    events: list
+    origin_ned_m: list
+    link_lost: bool = False
+    landed: bool = False
+    disarmed: bool = False
+    setpoints_sent: int = 0
+    stats: dict | None = None
+
+
+class FlightClock:
+    """Flight time [s] on the vehicle's clock.
+
+    The latest vehicle timestamp (ATTITUDE_QUATERNION's time_boot_ms, which MAVSDK passes on
+    as ``Quaternion.timestamp_us``) plus the wall time since it, times the speed factor;
+    never going back. Before the first timestamp, or for an autopilot that sends none, wall
+    time times the speed factor. Zero is when the clock was made.
+    """
+
+    def __init__(self, speed_factor: float) -> None:
+        self.speed_factor = speed_factor
+        self.wall0 = time.monotonic()
+        self.offset: float | None = None  # vehicle time at flight time 0
+        self.anchor: tuple[float, float] | None = None  # (flight time, wall time)
+        self.last = 0.0
+
+    def observe(self, vehicle_us: int) -> None:
+        """A vehicle timestamp [us] just received."""
+        if vehicle_us <= 0:
+            return
+        wall = time.monotonic()
+        v = vehicle_us * 1e-6
+        if self.offset is None:
+            self.offset = v - (wall - self.wall0) * self.speed_factor
+        self.anchor = (v - self.offset, wall)
+
+    def now(self) -> float:
+        wall = time.monotonic()
+        if self.anchor is None:
+            t = (wall - self.wall0) * self.speed_factor
+        else:
+            t = self.anchor[0] + (wall - self.anchor[1]) * self.speed_factor
+        self.last = max(self.last, t)
+        return self.last
+
+
+def wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def quat_yaw(w: float, x: float, y: float, z: float) -> float:
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class _Telemetry:
+    """The latest telemetry, kept by subscription tasks; every estimate goes to ``on_state``."""
+
+    def __init__(self, autopilot, clock: FlightClock, on_state, on_mode, on_text) -> None:
+        self.ap, self.flight_clock = autopilot, clock
+        self.clock = clock.now
+        self.on_state, self.on_mode, self.on_text = on_state, on_mode, on_text
+        self.position = self.velocity = None
+        self.quaternion = (1.0, 0.0, 0.0, 0.0)
+        self.rates = (0.0, 0.0, 0.0)
+        self.last_position_t = -math.inf
+        self.mode = None
+        self.armed = False
+        self.in_air = False
+        self.landed_state = None
+        self.tasks: list[asyncio.Task] = []
+
+    def start(self) -> None:
+        tel = self.ap.telemetry
+        self.tasks = [asyncio.create_task(c) for c in (
+            self._position(tel), self._attitude(tel), self._rates(tel), self._mode(tel),
+            self._armed(tel), self._in_air(tel), self._text(tel))]
+
+    async def stop(self) -> None:
+        for task in self.tasks:
+            task.cancel()
+        await asyncio.gather(*self.tasks, return_exceptions=True)
+
+    async def _position(self, tel) -> None:
+        async for pv in tel.subscribe_position_velocity_ned():
+            p, v = pv.position, pv.velocity
+            self.position = np.array([p.north_m, p.east_m, p.down_m])
+            self.velocity = np.array([v.north_m_s, v.east_m_s, v.down_m_s])
+            self.last_position_t = self.clock()
+            self.on_state(self.last_position_t, self.position, self.velocity)
+
+    async def _attitude(self, tel) -> None:
+        async for q in tel.subscribe_attitude_quaternion():
+            self.quaternion = (q.w, q.x, q.y, q.z)
+            self.flight_clock.observe(int(q.timestamp_us))
+
+    async def _rates(self, tel) -> None:
+        async for w in tel.subscribe_attitude_angular_velocity_body():
+            self.rates = (w.roll_rad_s, w.pitch_rad_s, w.yaw_rad_s)
+
+    async def _mode(self, tel) -> None:
+        async for mode in tel.subscribe_flight_mode():
+            name = getattr(mode, "name", str(mode))
+            if name != self.mode:
+                self.mode = name
+                self.on_mode(self.clock(), name, self.armed, self.in_air)
+
+    async def _armed(self, tel) -> None:
+        async for armed in tel.subscribe_armed():
+            if armed != self.armed:
+                self.armed = bool(armed)
+                self.on_mode(self.clock(), self.mode, self.armed, self.in_air)
+
+    async def _in_air(self, tel) -> None:
+        async for in_air in tel.subscribe_in_air():
+            if in_air != self.in_air:
+                self.in_air = bool(in_air)
+                self.on_mode(self.clock(), self.mode, self.armed, self.in_air)
+
+    async def _text(self, tel) -> None:
+        async for st in tel.subscribe_status_text():
+            self.on_text(self.clock(), getattr(st.type, "name", "INFO").lower(), st.text)
+
+
+class OffboardFlight:
+    """Fly ``plan`` on a connected autopilot.
+
+    Args:
+        autopilot: :class:`rcac_companion.flight.connection.Autopilot`.
+        plan: the flight plan.
+        observers: objects with the recorder's methods (``setpoint``, ``state``,
+            ``tracking_error``, ``flight_mode``, ``event``), each optional.
+        stop: set to abort (Ctrl-C, SIGTERM).
+        display: called with ``(phase, t_s, error_m or None)`` now and then.
+    """
+
+    def __init__(self, autopilot, plan: FlightPlan, observers=(), stop: asyncio.Event | None
+                 = None, display: Callable | None = None) -> None:
+        self.ap, self.plan = autopilot, plan
+        self.observers = list(observers)
+        self.stop_event = stop or asyncio.Event()
+        self.stop_reason = "interrupted"
+        self.display = display or (lambda *a: None)
+        self.samples = FlightSamples()
+        self.events: list = []
+        self.phase = "takeoff"
+        self.origin = np.zeros(3)
+        self.home = np.zeros(3)
+        self.mission_t0: float | None = None  # flight time at mission time 0
+        self.last_setpoint = None
+        self.setpoints = 0
+        self.clock = FlightClock(plan.speed_factor)
+        self.tel = _Telemetry(autopilot, self.clock, self._on_state, self._on_mode,
+                              self._on_text)
+
+    # -------------------------------------------------------------- time and notes
+    def now(self) -> float:
+        """Flight time [s] (the vehicle's clock)."""
+        return self.clock.now()
+
+    async def sleep(self, flight_s: float) -> None:
+        await asyncio.sleep(max(0.0, flight_s / self.plan.speed_factor))
+
+    def _notify(self, method: str, *args) -> None:
+        for obs in self.observers:
+            fn = getattr(obs, method, None)
+            if fn is not None:
+                try:
+                    fn(*args)
+                except Exception as exc:  # noqa: BLE001 - an observer must not stop a flight
+                    self.events.append((self.now(), "warning", f"{method} observer: {exc}"))
+
+    def event(self, level: str, text: str) -> None:
+        t = self.now()
+        self.events.append((t, level, text))
+        self._notify("event", t, level, text)
+
+    def _on_state(self, t: float, pos: np.ndarray, vel: np.ndarray) -> None:
+        q = self.tel.quaternion
+        yaw = quat_yaw(*q)
+        s = self.samples
+        s.t.append(t)
+        s.position.append(pos.tolist())
+        s.velocity.append(vel.tolist())
+        s.yaw.append(yaw)
+        self._notify("state", t, pos, vel, q, self.tel.rates)
+        if self.mission_t0 is not None and self.phase == "mission":
+            tm = t - self.mission_t0
+            ref, _ = self.plan.reference(tm)
+            err = pos - (ref + self.origin)
+            yaw_err = wrap_pi(yaw - self.plan.mission.yaw_rad)
+            s.mission_t.append(tm)
+            s.error_t.append(t)
+            s.error.append(err.tolist())
+            s.yaw_error.append(yaw_err)
+            self._notify("tracking_error", t, err, yaw_err)
+            self._notify("sample", t, pos, q, ref + self.origin, err, yaw_err)
+
+    def _on_mode(self, t, mode, armed, in_air) -> None:
+        self._notify("flight_mode", t, str(mode), armed, in_air)
+
+    def _on_text(self, t, level, text) -> None:
+        level = {"emergency": "error", "alert": "error", "critical": "error", "error": "error",
+                 "warning": "warning"}.get(level, "info")
+        self.event(level, f"vehicle: {text.strip()}")
+
+    # -------------------------------------------------------------- checks
+    def _check(self) -> None:
+        """Raise FlightAbort when the flight must stop."""
+        if self.stop_event.is_set():
+            raise FlightAbort(self.stop_reason)
+        t = self.now()
+        if t - self.tel.last_position_t > self.plan.link_timeout_s:
+            raise FlightAbort(f"link lost: no position estimate for "
+                              f"{t - self.tel.last_position_t:.1f} s", link_lost=True)
+        pos = self.tel.position
+        if pos is None:
+            return
+        why = self.plan.geofence.outside(pos - self.home)
+        if why and self.phase in ("transfer", "mission"):
+            raise FlightAbort(f"geofence breach: {why}")
+        if self.last_setpoint is not None and self.phase in ("transfer", "mission"):
+            err = float(np.linalg.norm(pos - self.last_setpoint))
+            if err > self.plan.max_error_m:
+                raise FlightAbort(f"tracking error {err:.2f} m above the limit "
+                                  f"{self.plan.max_error_m:g} m")
+
+    async def _wait(self, condition: Callable[[], bool], timeout_s: float, what: str,
+                    check: bool = True) -> None:
+        t_end = self.now() + timeout_s
+        while not condition():
+            if check:
+                self._check()
+            if self.now() > t_end:
+                raise FlightAbort(f"{what} did not happen within {timeout_s:g} s")
+            self.display(self.phase, self.now(), None)
+            await self.sleep(0.05)
+
+    # -------------------------------------------------------------- the flight
+    async def run(self) -> FlightOutcome:
+        """Fly; never raises for an abort (the outcome says), only for programming errors."""
+        self.tel.start()
+        try:
+            reason, link_lost = None, False
+            try:
+                await self._fly()
+            except FlightAbort as exc:
+                reason, link_lost = exc.reason, exc.link_lost
+                self.event("error", f"abort: {exc.reason}")
+                await self._safe_end(link_lost)
+            except Exception as exc:  # MAVSDK errors: command denied, timeouts
+                reason = f"{type(exc).__name__}: {exc}"
+                self.event("error", f"abort: {reason}")
+                await self._safe_end(False)
+            return self._outcome(reason, link_lost)
+        finally:
+            await self.tel.stop()
+
+    async def _fly(self) -> None:
+        plan, ap = self.plan, self.ap
+        await self._wait(lambda: self.tel.position is not None, plan.link_timeout_s * 5,
+                         "a first position estimate", check=False)
+        await ap.telemetry.set_rate_position_velocity_ned(plan.rate_hz)
+        await ap.telemetry.set_rate_attitude_euler(plan.rate_hz)
+        self.home = self.tel.position.copy()
+        self.origin = self.home + np.array([0.0, 0.0, -plan.mission.start_altitude_m])
+        self.event("info", f"home (local NED) {np.round(self.home, 2).tolist()}, mission origin "
+                   f"{np.round(self.origin, 2).tolist()}")
+        # take-off
+        self.phase = "takeoff"
+        await ap.action.set_takeoff_altitude(plan.mission.start_altitude_m)
+        await ap.action.arm()
+        self.event("info", "armed")
+        await ap.action.takeoff()
+        target_z = self.origin[2]
+        await self._wait(lambda: self.tel.in_air and self.tel.mode == "HOLD"
+                         and abs(self.tel.position[2] - target_z) < 0.3,
+                         plan.takeoff_timeout_s, "take-off to the start altitude")
+        # offboard: a setpoint first, then the mode
+        self.phase = "transfer"
+        here = self.tel.position.copy()
+        self._send(here, np.zeros(3), plan.mission.yaw_rad)
+        await self._offboard_call("start")
+        self.event("info", "offboard started")
+        start, _ = plan.reference(0.0)
+        start = start + self.origin
+        await self._line(here, start)
+        await self._hold_at(start, plan.hold_s)
+        # the mission
+        self.phase = "mission"
+        await self._stream_mission()
+        self.event("info", "mission done")
+        # hold and land
+        self.phase = "landing"
+        await self._land()
+
+    def _send(self, pos: np.ndarray, vel: np.ndarray, yaw: float) -> None:
+        from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
+
+        deg = math.degrees(yaw)
+        p = PositionNedYaw(float(pos[0]), float(pos[1]), float(pos[2]), deg)
+        if self.plan.feedforward and self.phase == "mission":
+            self.ap.offboard.set_position_velocity_ned(
+                p, VelocityNedYaw(float(vel[0]), float(vel[1]), float(vel[2]), deg))
+        else:
+            self.ap.offboard.set_position_ned(p)
+        self.last_setpoint = np.asarray(pos, dtype=float)
+        self.setpoints += 1
+        t = self.now()
+        self.samples.setpoint_t.append(t)
+        self._notify("setpoint", t, pos, vel if self.plan.feedforward else None, yaw)
+
+    async def _offboard_call(self, name: str) -> None:
+        loop = asyncio.get_running_loop()
+        await loop.run_in_executor(None, getattr(self.ap.offboard, name))
+
+    async def _ticks(self, duration_s: float):
+        """Yield flight times at ``rate_hz`` for ``duration_s``, on an absolute schedule."""
+        period = 1.0 / self.plan.rate_hz
+        t0 = self.now()
+        n = int(round(duration_s * self.plan.rate_hz))
+        for k in range(n + 1):
+            due = t0 + k * period
+            wait = due - self.now()
+            if wait > 0:
+                await self.sleep(wait)
+            self._check()
+            yield k * period
+
+    async def _line(self, a: np.ndarray, b: np.ndarray) -> None:
+        dist = float(np.linalg.norm(b - a))
+        duration = dist / self.plan.transfer_speed_m_s
+        yaw = self.plan.mission.yaw_rad
+        async for tau in self._ticks(duration):
+            s = min(1.0, tau / duration) if duration > 0 else 1.0
+            self._send(a + s * (b - a), np.zeros(3), yaw)
+            self.display(self.phase, self.now(), self._error())
+
+    async def _hold_at(self, p: np.ndarray, seconds: float) -> None:
+        async for _ in self._ticks(seconds):
+            self._send(p, np.zeros(3), self.plan.mission.yaw_rad)
+            self.display(self.phase, self.now(), self._error())
+
+    async def _stream_mission(self) -> None:
+        plan = self.plan
+        self.mission_t0 = self.now()
+        self.event("info", f"mission {plan.mission.name} starts ({plan.duration_s:g} s, "
+                   f"{'position + velocity' if plan.feedforward else 'position-only'} "
+                   f"setpoints at {plan.rate_hz:g} Hz)")
+        async for tm in self._ticks(plan.duration_s):
+            ref, vel = plan.reference(tm)
+            self._send(ref + self.origin, vel, plan.mission.yaw_rad)
+            self.display(self.phase, tm, self._error())
+
+    @property
+    def scoring_window(self) -> tuple[float, float]:
+        """Flight time scored [s]: mission time from the settle time to the end, as
+        validate's (the recording carries the same window, so replay scores the same)."""
+        t0 = self.mission_t0 if self.mission_t0 is not None else 0.0
+        return (t0 + self.plan.settle_s, t0 + self.plan.duration_s)
+
+    def _error(self) -> float | None:
+        if self.tel.position is None or self.last_setpoint is None:
+            return None
+        return float(np.linalg.norm(self.tel.position - self.last_setpoint))
+
+    async def _land(self) -> None:
+        ap = self.ap
+        await ap.action.hold()  # leave offboard for PX4's Hold before the stream stops
+        await self._offboard_stop()
+        await ap.action.land()
+        self.event("info", "landing")
+        await self._wait(lambda: not self.tel.in_air, self.plan.landing_timeout_s, "landing",
+                         check=False)
+        await self._wait(lambda: not self.tel.armed, 15.0, "the disarm after landing",
+                         check=False)
+        self.phase = "done"
+
+    async def _offboard_stop(self) -> None:
+        try:
+            await asyncio.wait_for(self._offboard_call("stop"), 3.0)
+        except Exception:  # noqa: BLE001 - already out of offboard (Hold), nothing to stop
+            pass
+
+    async def _safe_end(self, link_lost: bool) -> None:
+        """After an abort: Hold at once (out of offboard), then land and wait for the disarm.
+        Without a link: stop streaming and leave it to PX4's failsafes."""
+        ap = self.ap
+        self.phase_at_abort = self.phase
+        if link_lost or not await ap.is_connected():
+            # no offboard.stop(): it waits for an answer that cannot come; the stream of new
+            # setpoints has stopped, and PX4 leaves offboard after COM_OF_LOSS_T
+            self.event("error", "link lost: setpoints stopped; PX4's failsafes take over "
+                       "(offboard loss after COM_OF_LOSS_T, data link loss after COM_DL_LOSS_T)")
+            return
+        if not self.tel.armed and not self.tel.in_air:
+            return
+        try:
+            await asyncio.wait_for(ap.action.hold(), 5.0)
+            await self._offboard_stop()
+            if self.tel.in_air:
+                await asyncio.wait_for(ap.action.land(), 5.0)
+                self.event("info", "abort: landing")
+                await self._wait(lambda: not self.tel.in_air, self.plan.landing_timeout_s,
+                                 "landing after the abort", check=False)
+            await self._wait(lambda: not self.tel.armed, 15.0, "the disarm", check=False)
+        except FlightAbort as exc:
+            self.event("error", f"after the abort: {exc.reason}")
+        except Exception as exc:  # noqa: BLE001 - say it, the vehicle is in Hold or Land
+            self.event("error", f"after the abort: {type(exc).__name__}: {exc}")
+
+    def _outcome(self, reason: str | None, link_lost: bool) -> FlightOutcome:
+        from rcac_companion.records.metrics import error_stats
+
+        s = self.samples.arrays()
+        rms = stats = None
+        if len(s["mission_t"]) and s["mission_t"].max() > self.plan.settle_s:
+            err = np.column_stack([s["error"], s["yaw_error"]])
+            stats = error_stats(s["error_t"], err, self.scoring_window)
+            rms = stats["rms"]
+        return FlightOutcome(
+            result="completed" if reason is None else "aborted", reason=reason,
+            phase=self.phase, samples=self.samples, rms=rms, events=self.events,
+            origin_ned_m=self.origin.tolist(), link_lost=link_lost,
+            landed=not self.tel.in_air, disarmed=not self.tel.armed,
+            setpoints_sent=self.setpoints, stats=stats)

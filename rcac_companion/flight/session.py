@@ -1,0 +1,399 @@
+"""One ``fly``: from the parameter set to a landed vehicle and a summary.
+
+1. Resolve what to upload, before any connection: a gains file mapped to PX4 parameters
+   exactly as ``validate`` maps them (matched mapping, x/y mean; out-of-range values refused
+   unless ``clamp``, which brings them in with compensation as ``validate`` does), or a PX4
+   parameter set (``baseline``: PX4 v1.15 defaults of the vehicle profile's airframe;
+   ``degraded``: every default gain x 0.5; or a ``.params`` / ``.json`` file). Check the
+   mission against the geofence.
+2. Start the embedded simulated vehicle unless a URL is given; connect; name the vehicle;
+   wait until it is healthy.
+3. Read every parameter the flight will change and write the backup (QGC ``.params``) beside
+   the flight's outputs; print the diff. ``dry_run`` stops here.
+4. Upload with read-back; on any failure restore the backup (verified) and stop.
+5. Fly (:class:`rcac_companion.flight.offboard_flight.OffboardFlight`), recorded.
+6. Put back the flight-safety parameters (always) and, with ``restore_after``, the gains.
+
+Flight-safety parameters: with ``link_loss="land"`` (default) the flight sets NAV_DLL_ACT = 3,
+so that a lost link ends in PX4's "hold, then land" (offboard loss after COM_OF_LOSS_T: with
+no RC, Position mode holds; data link loss after COM_DL_LOSS_T: Hold for COM_FAIL_ACT_T,
+then Land); ``"hold"`` sets 1 (hold until the link returns); ``"keep"`` leaves the vehicle's
+setting. They are backed up and restored with the rest.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import signal
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+from rcac_companion.errors import RcacError
+from rcac_companion.flight.connection import (
+    Autopilot,
+    LinkError,
+    connect,
+    parse_connection_url,
+    wait_healthy,
+)
+from rcac_companion.flight.offboard_flight import FlightOutcome, FlightPlan, OffboardFlight
+from rcac_companion.flight.parameters import (
+    VehicleParameters,
+    mav_type,
+    parameter_diff,
+)
+from sim.px4_parameters import GAIN_PARAMETERS, PX4_PARAMETERS, px4_defaults
+from sim.vehicles import VehicleProfile
+
+LINK_LOSS_ACTIONS = {"land": 3, "hold": 1}
+PARAMETER_SETS = ("baseline", "degraded")
+
+
+@dataclass
+class ParameterSource:
+    """What a flight uploads: ``kind`` "gains" (a gains file), "set" (baseline / degraded) or
+    "file" (.params / .json); ``values`` the PX4 parameters; ``notes`` the mapping report."""
+
+    kind: str
+    label: str
+    values: dict[str, float]
+    path: Path | None = None
+    notes: list[str] = field(default_factory=list)
+    types: dict[str, str] = field(default_factory=dict)
+
+
+def gains_parameters(path: Path, vehicle: VehicleProfile, clamp: bool,
+                     mapping: str = "matched", xy: str = "mean") -> ParameterSource:
+    """A gains file mapped as ``validate`` maps it; out of PX4's ranges refused without
+    ``clamp`` (the error lists every value and says to use --clamp)."""
+    from rcac_companion.gains import load_gains
+    from rcac_companion.px4_mapping import Mapping, gains_to_px4
+
+    gains = load_gains(path)
+    mapped = gains_to_px4(gains.values, vehicle, Mapping.parse(mapping), xy, clamp=clamp)
+    return ParameterSource("gains", f"learned ({path.name})", dict(mapped.values), path,
+                           mapped.report())
+
+
+def named_parameters(name: str, vehicle: VehicleProfile) -> ParameterSource:
+    """``baseline`` (PX4 v1.15 defaults with the airframe's values) or ``degraded`` (every
+    gain of GAIN_PARAMETERS x 0.5), over the names a learned upload sets."""
+    defaults = px4_defaults(vehicle.px4_airframe)
+    names = [*GAIN_PARAMETERS, "MC_ROLLRATE_K", "MC_PITCHRATE_K", "MC_YAWRATE_K"]
+    values = {n: defaults[n] for n in names}
+    if name == "degraded":
+        values.update({n: 0.5 * defaults[n] for n in GAIN_PARAMETERS})
+    return ParameterSource("set", name, values)
+
+
+def file_parameters(path: Path) -> ParameterSource:
+    """A QGroundControl ``.params`` file, or the JSON ``params export`` writes."""
+    from rcac_companion.px4_mapping import read_qgc_params_typed
+
+    if path.suffix == ".json":
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise RcacError(f"{path}: not a readable JSON parameter file ({exc})") from None
+        values = doc.get("parameters", doc) if isinstance(doc, dict) else None
+        if not isinstance(values, dict) or not values:
+            raise RcacError(f"{path}: expected {{\"parameters\": {{NAME: value}}}}")
+        out = {}
+        for k, v in values.items():
+            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+                raise RcacError(f"{path}: {k} = {v!r} is not a finite number")
+            out[str(k)] = float(v)
+        return ParameterSource("file", path.name, out, path)
+    values, types = read_qgc_params_typed(path)
+    return ParameterSource("file", path.name, values, path, types=types)
+
+
+def check_values(source: ParameterSource, allow_out_of_range: bool = False, say=None) -> None:
+    """Refuse values outside PX4's ranges of the parameters we know, before anything is sent;
+    with ``allow_out_of_range`` say each one instead (PX4 itself stores them: its ranges are
+    what ground stations enforce)."""
+    problems = []
+    for name, value in source.values.items():
+        p = PX4_PARAMETERS.get(name)
+        if p is None:
+            continue  # a parameter of the vehicle this project does not model: sent as is
+        if not p.in_range(value):
+            problems.append(f"{name} = {value:.6g} outside [{p.minimum}, {p.maximum}] {p.unit}")
+    if problems and not allow_out_of_range:
+        hint = ("--clamp brings them into range, compensated; " if source.kind == "gains"
+                else "")
+        raise RcacError(f"{source.label}: {len(problems)} value(s) outside PX4 ranges ({hint}"
+                        "--allow-out-of-range sends them as they are): " + "; ".join(problems))
+    for problem in problems:
+        if say is not None:
+            say(f"OUT OF RANGE, sent as it is (--allow-out-of-range): {problem}")
+
+
+@dataclass
+class FlyRequest:
+    """Everything one ``fly`` needs (the CLI fills it)."""
+
+    plan: FlightPlan
+    source: ParameterSource
+    vehicle: VehicleProfile
+    connect_url: str | None = None
+    out_stem: Path = Path("logs/flights/flight")
+    record: bool = True
+    record_path: Path | None = None
+    rerun: str | None = None
+    dry_run: bool = False
+    restore_after: bool = False
+    allow_out_of_range: bool = False
+    link_loss: str = "land"
+    health_timeout_s: float = 90.0
+    connect_timeout_s: float = 20.0
+    sim_args: list[str] = field(default_factory=list)
+    say: object = print
+
+
+def flight_stem(logs: Path, mission_name: str) -> Path:
+    """``logs/flights/<UTC time>-<mission>`` (the recording adds .mcap, the backup
+    -backup.params)."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    return logs / "flights" / f"{stamp}-{mission_name}"
+
+
+def safety_targets(link_loss: str) -> dict[str, float]:
+    """The flight-safety parameters a flight sets (see the module docstring)."""
+    if link_loss == "keep":
+        return {}
+    return {"NAV_DLL_ACT": float(LINK_LOSS_ACTIONS[link_loss])}
+
+
+def write_backup(values: dict[str, float], path: Path, vehicle: str, comment: str) -> None:
+    from rcac_companion.px4_mapping import write_qgc_params
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_qgc_params(values, path, vehicle, comment,
+                     types={n: mav_type(n) for n in values})
+
+
+class _Signals:
+    """Ctrl-C and SIGTERM set the flight's stop event (the vehicle is then brought down
+    safely); a second Ctrl-C ends at once."""
+
+    def __init__(self, stop: asyncio.Event, flight_ref: list) -> None:
+        self.stop, self.flight_ref, self.count = stop, flight_ref, 0
+
+    def install(self) -> None:
+        loop = asyncio.get_running_loop()
+        for sig, name in ((signal.SIGINT, "interrupted (Ctrl-C)"),
+                          (signal.SIGTERM, "terminated (SIGTERM)")):
+            loop.add_signal_handler(sig, self._handler, name)
+
+    def _handler(self, reason: str) -> None:
+        self.count += 1
+        if self.count > 1:
+            raise KeyboardInterrupt
+        if self.flight_ref:
+            self.flight_ref[0].stop_reason = reason
+        self.stop.set()
+
+    def remove(self) -> None:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+
+
+async def fly_session(req: FlyRequest) -> dict:
+    """Run one flight; returns the summary (the ``--json`` document). Raises RcacError for
+    what stops it before take-off (bad input, no vehicle, refused parameters)."""
+    from rcac_companion.flight.embedded_vehicle import EmbeddedVehicle
+
+    say = req.say
+    req.plan.check_geofence()
+    check_values(req.source, req.allow_out_of_range, say)
+    embedded = None
+    url_text = req.connect_url
+    if url_text is None:
+        embedded = EmbeddedVehicle(["--vehicle", req.vehicle.name, *req.sim_args],
+                                   req.plan.speed_factor)
+        say(f"no --connect: starting the simulated vehicle (instance {embedded.instance}, "
+            f"speed x{req.plan.speed_factor:g})")
+        await asyncio.get_running_loop().run_in_executor(None, embedded.start)
+        url_text = embedded.url
+    try:
+        url = parse_connection_url(url_text)
+        return await _with_vehicle(req, url, embedded is not None)
+    finally:
+        if embedded is not None:
+            embedded.stop()
+
+
+async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
+    say = req.say
+    stop = asyncio.Event()
+    flight_ref: list = []
+    signals = _Signals(stop, flight_ref)
+    signals.install()
+    ap: Autopilot | None = None
+    try:
+        ap = await connect(url, req.connect_timeout_s)
+        ident = await ap.identify()
+        say(f"connected on {url.text}: {ident.describe()}")
+        if not embedded and ident.simulated is False:
+            say("this is not the rcac-companion simulator: flying a real vehicle or PX4 SITL")
+        say("waiting for the vehicle to be healthy ...")
+        await wait_healthy(ap, req.health_timeout_s)
+        params = VehicleParameters(ap.param, types=req.source.types)
+        safety = safety_targets(req.link_loss)
+        targets = {**req.source.values, **safety}
+        current = await params.read_many(list(targets))
+        backup_file = req.out_stem.with_name(req.out_stem.name + "-backup.params")
+        write_backup(current, backup_file, req.vehicle.name,
+                     f"backup before fly {req.plan.mission.name} from {url.text}")
+        diff = parameter_diff(current, targets)
+        changes = [r for r in diff if r["changes"]]
+        say(f"parameter backup: {backup_file} ({len(current)} parameters); "
+            f"{len(changes)} to change")
+        summary = _summary_base(req, ident, url, backup_file, diff)
+        if req.dry_run:
+            summary.update(result="dry-run", reason="--dry-run: nothing uploaded, not flown")
+            return summary
+        if stop.is_set():
+            raise RcacError("interrupted before the upload; nothing changed")
+        report = await params.upload(targets, current, should_stop=stop.is_set)
+        say(f"uploaded and verified {len(report.written)} parameters"
+            + (f" ({report.retries} retries)" if report.retries else ""))
+        summary["uploaded"] = report.written
+        summary["upload_retries"] = report.retries
+        outcome = await _fly(req, ap, stop, flight_ref, current, report.written, summary)
+        summary.update(_outcome_json(outcome))
+        await _restore_after(req, params, current, safety, outcome, summary, say)
+        return summary
+    finally:
+        signals.remove()
+        if ap is not None:
+            ap.close()
+
+
+async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, summary
+               ) -> FlightOutcome:
+    from rcac_companion.flight.display import FlightDisplay
+
+    observers = []
+    recorder = live = None
+    if req.record:
+        recorder = _open_recorder(req, summary, backup, flown)
+        observers.append(recorder)
+    if req.rerun:
+        from rcac_companion.records.live import LiveView
+
+        plan = req.plan
+        live = LiveView.open(req.rerun, name=f"fly {plan.mission.name}")
+        observers.append(live)
+    display = FlightDisplay(enabled=req.say is not None)
+    flight = OffboardFlight(ap, req.plan, observers, stop, display.update)
+    flight_ref.append(flight)
+    try:
+        with display:
+            outcome = await flight.run()
+    finally:
+        if recorder is not None:
+            recorder.parameters(flight.now(), "flown", flown)
+            t0 = flight.scoring_window
+            recorder.scoring(*t0)
+            for _t, level, text in ap.log.drain():
+                recorder.event(flight.now(), level, f"mavsdk: {text}")
+        if live is not None:
+            summary["rerun"] = live.close()
+    if recorder is not None:
+        path = recorder.close("completed" if outcome.result == "completed" else "aborted")
+        summary["recording"] = str(path)
+    for t, level, text in outcome.events:
+        if level in ("warning", "error") or text.startswith(("abort", "vehicle:")):
+            req.say(f"  [{t:6.1f} s] {text}")
+    return outcome
+
+
+def _open_recorder(req: FlyRequest, summary: dict, backup: dict, flown: dict):
+    from rcac_companion.records.recorder import FlightRecorder
+
+    path = req.record_path or req.out_stem.with_suffix(".mcap")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {k: summary[k] for k in ("mission", "vehicle", "parameters", "connection",
+                                    "autopilot", "feedforward", "speed_factor") if k in summary}
+    rec = FlightRecorder(path, mission_name=req.plan.mission.name, metadata=meta)
+    rec.parameters(0.0, "backup", backup)
+    try:
+        rec.attachment("mission.toml", Path(req.plan.mission.source).read_bytes(),
+                       "application/toml")
+    except OSError:
+        pass
+    if req.source.path is not None:
+        try:
+            rec.attachment(req.source.path.name, req.source.path.read_bytes(),
+                           "application/toml" if req.source.kind == "gains" else "text/plain")
+        except OSError:
+            pass
+    return rec
+
+
+def _summary_base(req: FlyRequest, ident, url, backup_file: Path, diff: list) -> dict:
+    return {
+        "result": None, "reason": None,
+        "rms": None,
+        "recording": None,
+        "params_backup": str(backup_file),
+        "uploaded": {},
+        "mission": req.plan.mission.name,
+        "duration_s": req.plan.duration_s,
+        "settle_s": req.plan.settle_s,
+        "feedforward": req.plan.feedforward,
+        "speed_factor": req.plan.speed_factor,
+        "vehicle": req.vehicle.name,
+        "parameters": req.source.label,
+        "parameter_notes": req.source.notes,
+        "connection": url.text,
+        "autopilot": ident.describe(),
+        "simulated": ident.simulated,
+        "diff": diff,
+    }
+
+
+def _outcome_json(o: FlightOutcome) -> dict:
+    return {
+        "result": o.result, "reason": o.reason, "phase": o.phase,
+        "rms": o.rms, "stats": o.stats,
+        "landed": o.landed, "disarmed": o.disarmed, "link_lost": o.link_lost,
+        "setpoints_sent": o.setpoints_sent, "origin_ned_m": o.origin_ned_m,
+        "events": [{"t_s": round(t, 3), "level": lv, "text": tx} for t, lv, tx in o.events],
+    }
+
+
+async def _restore_after(req: FlyRequest, params: VehicleParameters, backup: dict,
+                         safety: dict, outcome: FlightOutcome, summary: dict, say) -> None:
+    """Put back the safety parameters (always) and the gains (``restore_after``), when the
+    link allows; say what is left on the vehicle."""
+    names = list(safety) + ([n for n in req.source.values] if req.restore_after else [])
+    if not names:
+        summary["restored"] = []
+        return
+    if outcome.link_lost:
+        summary["restored"] = []
+        summary["left_changed"] = sorted(names)
+        say(f"link lost: parameters NOT restored ({', '.join(sorted(names))}); restore them "
+            f"with `rcac-companion params restore {summary['params_backup']} --connect URL`")
+        return
+    left = await params.restore({n: backup[n] for n in names})
+    summary["restored"] = [n for n in names if n not in left]
+    if left:
+        summary["left_changed"] = left
+        say(f"could not restore {', '.join(left)}: run `rcac-companion params restore "
+            f"{summary['params_backup']} --connect URL`")
+    else:
+        what = "gains and flight-safety parameters" if req.restore_after else \
+            "flight-safety parameters"
+        say(f"restored the {what} from the backup (verified)")
+
+
+__all__ = ["FlyRequest", "ParameterSource", "fly_session", "gains_parameters",
+           "named_parameters", "file_parameters", "flight_stem", "LinkError"]

@@ -1,0 +1,29 @@
+"""Test helpers: a simulated vehicle on its own thread, on free loopback ports."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil: MAVLink 2, as PX4 speaks
+
+from rcac_companion.flight.embedded_vehicle import free_instance  # noqa: E402
+from sim.mavlink_vehicle import SimulatedVehicle, SimVehicleConfig  # noqa: E402
+from sim.vehicles import X500  # noqa: E402
+
+
+@contextlib.contextmanager
+def running_vehicle(**config):
+    """A :class:`SimulatedVehicle` running on a thread; yields it (``.config.ports``)."""
+    config.setdefault("instance", free_instance(first=20))
+    config.setdefault("vehicle", X500)
+    vehicle = SimulatedVehicle(SimVehicleConfig(**config)).start()
+    try:
+        yield vehicle
+    finally:
+        vehicle.stop()
+
+
+def api_url(vehicle) -> str:
+    """The MAVSDK URL that listens where the vehicle's API link sends."""
+    return f"udpin://127.0.0.1:{vehicle.config.ports['api'][1]}"

@@ -1,0 +1,248 @@
+"""`fly` and `params ...` with real MAVSDK talking MAVLink over UDP loopback to the simulated
+vehicle (in a thread of the test process; the app in its own process, as a user runs it)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import learning_run
+from rcac_companion.cli import main
+from rcac_companion.gains import GainSet, save_gains
+from rcac_companion.px4_mapping import Mapping, gains_to_px4
+from sim.px4_commander import Mode
+from sim.px4_parameters import GAIN_PARAMETERS, px4_defaults
+from sim.vehicles import X500
+from sim_helpers import api_url, running_vehicle
+
+SPEED = 20.0
+
+
+@pytest.fixture
+def gains_file(tmp_path):
+    return save_gains(GainSet(learning_run("helix").gains), tmp_path / "gains.toml")
+
+
+def fly(args, tmp_path, timeout=180):
+    """Run ``rcac-companion fly ... --json`` as its own process; (code, summary, stderr)."""
+    env = dict(os.environ, RCAC_COMPANION_LOGS=str(tmp_path / "logs"))
+    proc = subprocess.run([sys.executable, "-m", "rcac_companion.cli", "fly", *args, "--json"],
+                          capture_output=True, text=True, timeout=timeout, env=env)
+    try:
+        doc = json.loads(proc.stdout) if proc.stdout.strip() else None
+    except json.JSONDecodeError:
+        doc = None
+    return proc.returncode, doc, proc.stderr
+
+
+def wait_until(cond, timeout_s):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def validate_prediction(gains, seeds=3, feedforward=False):
+    """validate's horizontal RMS for learned_px4 (and baseline, degraded) on the x500."""
+    from rcac_companion.missions import load_mission
+    from rcac_companion.transfer import TargetScenario
+    from rcac_companion.validate import compare
+
+    scenario = TargetScenario(load_mission("helix"), X500, duration_s=60.0, settle_s=10.0,
+                              feedforward=feedforward)
+    cmp = compare(scenario, gains, seeds)
+    return {k: cmp.summary(k)["rms"]["horizontal"] for k in ("baseline", "degraded",
+                                                               "learned_px4")}
+
+
+# ---------------------------------------------------------------- flights
+@pytest.mark.slow
+def test_learn_then_fly_helix_lands_verified_and_as_validate_predicts(gains_file, tmp_path):
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
+        code, doc, err = fly(["helix", "--gains", str(gains_file), "--clamp", "--connect",
+                              api_url(v), "--speed-factor", str(SPEED)], tmp_path)
+        assert code == 0, err
+        assert doc["result"] == "completed" and doc["landed"] and doc["disarmed"]
+        assert wait_until(lambda: not v.commander.s.armed and v.commander.s.landed, 5)
+        # every uploaded parameter is on the vehicle, as the mapping made it (float32)
+        mapped = gains_to_px4(GainSet(learning_run("helix").gains).values, X500,
+                              Mapping.MATCHED, clamp=True).values
+        for name, value in mapped.items():
+            assert doc["uploaded"][name] == pytest.approx(value, rel=1e-6)
+            assert v.table[name] == pytest.approx(value, rel=1e-6)
+        assert v.table["NAV_DLL_ACT"] == 0  # the flight-safety setting was put back
+        backup = (tmp_path / "logs" / "flights").glob("*-backup.params")
+        assert len(list(backup)) == 1 and doc["recording"].endswith(".mcap")
+    from rcac_companion.gains import load_gains
+
+    predicted = validate_prediction(load_gains(gains_file))["learned_px4"]
+    flown = doc["rms"]["horizontal"]
+    assert 1 / 1.5 <= flown / predicted <= 1.5, (flown, predicted)
+
+
+@pytest.mark.slow
+def test_uploaded_gains_change_the_flight_as_validate_says(tmp_path):
+    rms = {}
+    for name in ("baseline", "degraded"):
+        with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=1) as v:
+            code, doc, err = fly(["helix", "--params", name, "--allow-out-of-range",
+                                  "--connect", api_url(v), "--speed-factor", str(SPEED),
+                                  "--no-record"], tmp_path)
+            assert code == 0, err
+            rms[name] = doc["rms"]["horizontal"]
+            rms[name + "_overruns"] = v.stats["overruns"]
+            if name == "degraded":
+                assert v.table["MPC_XY_P"] == pytest.approx(0.475)
+    assert rms["degraded"] / rms["baseline"] >= 1.5, rms
+
+
+def test_a_refused_parameter_restores_every_parameter(tmp_path):
+    with running_vehicle(speed_factor=SPEED, boot_s=0.0,
+                         refuse_parameters=("MC_PITCHRATE_P",)) as v:
+        before = dict(v.table.values)
+        code, doc, err = fly(["helix", "--params", "degraded", "--allow-out-of-range",
+                              "--connect", api_url(v), "--speed-factor", str(SPEED)], tmp_path)
+        assert code != 0
+        line = err.strip().splitlines()[-1]
+        assert line.startswith("rcac-companion: error: MC_PITCHRATE_P") and "restored" in line
+        assert v.table.values == before  # read from the vehicle itself: all put back
+        assert not v.commander.s.armed and v.params.sets_refused >= 1
+
+
+@pytest.mark.slow
+def test_link_cut_mid_flight_the_failsafe_holds_then_lands(tmp_path):
+    from sim.mavlink_link import LinkFaults
+
+    env = dict(os.environ, RCAC_COMPANION_LOGS=str(tmp_path / "logs"))
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
+        v.table.set("COM_DL_LOSS_T", 5)  # PX4's minimum (the simulator counts it in wall time)
+        proc = subprocess.Popen([sys.executable, "-m", "rcac_companion.cli", "fly", "helix",
+                                 "--params", "baseline", "--connect", api_url(v),
+                                 "--speed-factor", str(SPEED), "--json"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=env)
+        assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
+        t_offboard = v.time_s
+        assert wait_until(lambda: v.time_s > t_offboard + 20.0, 10.0)  # into the mission
+        for link in v.links.values():  # cut, both ways, for good
+            link.faults = LinkFaults(cut_at_s=v.time_s)
+        try:
+            out, err = proc.communicate(timeout=40)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+            raise AssertionError(err[-3000:]) from None
+        doc = json.loads(out)
+        assert proc.returncode != 0 and doc["result"] == "aborted" and doc["link_lost"]
+        assert "link lost" in err.strip().splitlines()[-1]
+        assert "NAV_DLL_ACT" in doc["left_changed"]  # said, with the restore command
+        assert wait_until(lambda: not v.commander.s.armed, 40.0)
+        texts = [t for _, _, t in v.stats["statustexts"]]
+        order = ["Failsafe activated", "Connection to ground station lost",
+                 "Failsafe activated: entering Hold for 5 seconds",
+                 "Landing at current position", "Landing detected", "Disarmed by landing"]
+        assert [t for t in texts if t in order][-len(order):] == order
+        assert v.commander.s.landed and v.commander.s.mode is Mode.HOLD
+
+
+@pytest.mark.slow
+def test_packet_loss_and_latency_complete_or_abort_safely(tmp_path):
+    from sim.mavlink_link import LinkFaults
+
+    with running_vehicle(speed_factor=10.0, boot_s=0.5, seed=3,
+                         faults=LinkFaults(packet_loss=0.2, latency_s=0.1)) as v:
+        code, doc, err = fly(["helix", "--params", "baseline", "--connect", api_url(v),
+                              "--speed-factor", "10", "--no-record"], tmp_path, timeout=240)
+        assert doc is not None, err
+        if doc["result"] == "completed":
+            assert code == 0 and doc["landed"] and doc["disarmed"]
+        else:
+            assert code != 0
+        assert wait_until(lambda: v.commander.s.mode is not Mode.OFFBOARD
+                          or not v.commander.s.armed, 10.0)
+        (tmp_path / "lossy.json").write_text(json.dumps(
+            {"result": doc["result"], "reason": doc["reason"], "rms": doc["rms"],
+             "upload_retries": doc.get("upload_retries"),
+             "dropped": {n: (lk.dropped_in, lk.dropped_out) for n, lk in v.links.items()}}))
+
+
+# ---------------------------------------------------------------- bad input
+def one_line_error(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and err[-1].startswith("rcac-companion: error: ")
+    assert not any("Traceback" in line for line in err)
+    return err[-1]
+
+
+def test_unreachable_url_is_one_line_within_the_timeout(capsys, logs_tmp):
+    t0 = time.monotonic()
+    code = main(["fly", "helix", "--params", "baseline", "--connect",
+                 "udpin://127.0.0.1:14999", "--connect-timeout", "1"])
+    assert code == 1 and time.monotonic() - t0 < 10.0
+    assert "no autopilot answered on udpin://127.0.0.1:14999 within 1 s" in one_line_error(
+        capsys)
+
+
+@pytest.mark.parametrize("url", ["udp//x", "udpin://127.0.0.1:99999", "http://h:1",
+                                 "serial:///dev/ttyS0", "udpout://0.0.0.0:14540"])
+def test_malformed_url_refused_before_anything(url, capsys, logs_tmp):
+    assert main(["fly", "helix", "--params", "baseline", "--connect", url]) == 1
+    assert "connection URL" in one_line_error(capsys)
+
+
+def test_gains_outside_px4_ranges_without_clamp_send_nothing(gains_file, capsys, logs_tmp):
+    with running_vehicle(speed_factor=SPEED, boot_s=0.0) as v:
+        assert main(["fly", "helix", "--gains", str(gains_file), "--connect", api_url(v)]) == 1
+        assert "outside PX4 ranges" in one_line_error(capsys)
+        assert v.stats["param_sets"] == 0 and not v.commander.s.armed
+
+
+def test_mission_leaving_the_geofence_is_refused_before_take_off(tmp_path, capsys, logs_tmp):
+    wide = tmp_path / "wide.toml"
+    wide.write_text('name = "wide"\n[trajectory]\nkind = "helix"\nradius_m = 40.0\n'
+                    'omega_rad_s = 0.1\n')
+    with running_vehicle(speed_factor=SPEED, boot_s=0.0) as v:
+        assert main(["fly", str(wide), "--params", "baseline", "--connect", api_url(v)]) == 1
+        msg = one_line_error(capsys)
+        assert "leaves the geofence" in msg and "refused before take-off" in msg
+        assert v.stats["param_sets"] == 0 and not v.commander.s.armed
+
+
+@pytest.mark.parametrize("which", ["mission", "gains"])
+def test_malformed_files_are_one_line_and_change_nothing(which, tmp_path, capsys, logs_tmp,
+                                                         gains_file):
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"name = \xff\xfe\n[trajectory\n")
+    args = (["fly", str(bad), "--params", "baseline"] if which == "mission"
+            else ["fly", "helix", "--gains", str(bad)])
+    with running_vehicle(speed_factor=SPEED, boot_s=0.0) as v:
+        assert main([*args, "--connect", api_url(v)]) == 1
+        assert str(bad) in one_line_error(capsys)
+        assert v.stats["param_sets"] == 0
+
+
+# ---------------------------------------------------------------- params steps
+def test_params_diff_upload_restore_round_trip(tmp_path, capsys, logs_tmp):
+    with running_vehicle(speed_factor=SPEED, boot_s=0.0) as v:
+        url = api_url(v)
+        assert main(["params", "diff", "--params", "degraded", "--connect", url, "--json"]) == 0
+        rows = json.loads(capsys.readouterr().out)["diff"]
+        changing = {r["name"] for r in rows if r["changes"]}
+        assert changing == {n for n in GAIN_PARAMETERS if px4_defaults()[n] != 0.0}
+        backup = tmp_path / "b.params"
+        assert main(["params", "upload", "--params", "degraded", "--allow-out-of-range",
+                     "--connect", url, "--backup", str(backup), "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert doc["uploaded"]["MC_ROLL_P"] == pytest.approx(3.25)
+        assert v.table["MC_ROLL_P"] == pytest.approx(3.25)
+        assert main(["params", "restore", str(backup), "--connect", url, "--json"]) == 0
+        assert v.table["MC_ROLL_P"] == pytest.approx(6.5)
+        assert np.isclose(v.table["MPC_XY_P"], 0.95)
