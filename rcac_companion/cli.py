@@ -116,6 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--out", type=Path, default=None, metavar="DIR",
                      help="folder for figures and comparison.json (default: logs/validate-MISSION)")
     val.add_argument("--no-plots", action="store_true", help="skip the figures")
+    val.add_argument("--record", type=Path, default=None, metavar="DIR",
+                     help="record every simulated flight to DIR/CONTROLLER-seedN.mcap, as fly "
+                     "records its flights (for replay and report)")
     val.add_argument("--json", action="store_true", help="print the comparison as JSON")
     val.set_defaults(func=cmd_validate)
 
@@ -256,12 +259,16 @@ def cmd_validate(args: argparse.Namespace) -> int:
         raise RcacError(f"--duration: {exc}") from None
     out = args.out or logs_dir() / f"validate-{mission.name}"
     _writable_folder(out)
+    if args.record is not None:
+        _writable_folder(args.record)
     with progress_bar(f"validate {mission.name} on {vehicle.name}") as advance:
         cmp = compare(scenario, gains, args.seeds, mapping, progress=advance,
                       **({"fly": fly} if fly else {}))
     out.mkdir(parents=True, exist_ok=True)
     doc = cmp.as_json() | {"gains_file": str(args.gains or _gains_path(None)),
                            "target": args.target}
+    if args.record is not None:
+        doc["recordings"] = _record_comparison(cmp, args.record, doc)
     (out / "comparison.json").write_text(json.dumps(doc, indent=2))
     plots = []
     if not args.no_plots:
@@ -275,6 +282,26 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         print_validation(cmp, out, len(plots))
     return 0
+
+
+def _record_comparison(cmp, folder: Path, doc: dict) -> list[str]:
+    """Every run of a comparison as a flight recording (MCAP), named CONTROLLER-seedN."""
+    from rcac_companion.records.recorder import record_target_run
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for label, runs in cmp.runs.items():
+        ctrl = cmp.controllers.get(label)
+        for run in runs:
+            meta = {"controller": label, "vehicle": doc["vehicle"], "mission": doc["mission"],
+                    "feedforward": doc["feedforward"], "target": doc["target"],
+                    "gains_file": doc["gains_file"]}
+            if ctrl is not None and ctrl.px4_parameters:
+                meta["px4_parameters"] = ctrl.px4_parameters
+            path = folder / f"{label}-seed{run.seed}.mcap"
+            paths.append(str(record_target_run(run, path, mission_name=doc["mission"],
+                                               metadata=meta)))
+    return paths
 
 
 def cmd_tune(args: argparse.Namespace) -> int:

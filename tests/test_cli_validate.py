@@ -131,3 +131,20 @@ def test_unknown_mapping_and_bad_seeds(gains_file, capsys):
     assert "unknown mapping 'magic'; choices: matched" in capsys.readouterr().err
     assert main(["validate", str(gains_file), "--seeds", "0"]) == 2
     assert "must be at least 1" in capsys.readouterr().err
+
+
+def test_validate_record_replays_to_the_comparison(gains_file, tmp_path, capsys):
+    rec = tmp_path / "rec"
+    assert main(["validate", str(gains_file), "--seeds", "1", "--duration", "20",
+                 "--no-plots", "--out", str(tmp_path / "v"), "--record", str(rec),
+                 "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert sorted(p.name for p in rec.glob("*.mcap")) == [
+        "baseline-seed0.mcap", "degraded-seed0.mcap", "learned_ppi-seed0.mcap",
+        "learned_px4-seed0.mcap"]
+    assert main(["replay", str(rec / "degraded-seed0.mcap"), "--no-plots", "--out",
+                 str(tmp_path / "r"), "--json"]) == 0
+    replayed = json.loads(capsys.readouterr().out)
+    for axis in ("x", "y", "z", "yaw"):
+        assert replayed["rms"][axis] == pytest.approx(doc["runs"]["degraded"]["rms"][axis],
+                                                      rel=1e-9)

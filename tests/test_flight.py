@@ -78,7 +78,8 @@ def test_learn_then_fly_helix_lands_verified_and_as_validate_predicts(gains_file
         for name, value in mapped.items():
             assert doc["uploaded"][name] == pytest.approx(value, rel=1e-6)
             assert v.table[name] == pytest.approx(value, rel=1e-6)
-        assert v.table["NAV_DLL_ACT"] == 0  # the flight-safety setting was put back
+        # the flight's own settings were put back
+        assert v.table["NAV_DLL_ACT"] == 0 and v.table["MIS_TAKEOFF_ALT"] == 2.5
         backup = (tmp_path / "logs" / "flights").glob("*-backup.params")
         assert len(list(backup)) == 1 and doc["recording"].endswith(".mcap")
     from rcac_companion.gains import load_gains
@@ -86,6 +87,15 @@ def test_learn_then_fly_helix_lands_verified_and_as_validate_predicts(gains_file
     predicted = validate_prediction(load_gains(gains_file))["learned_px4"]
     flown = doc["rms"]["horizontal"]
     assert 1 / 1.5 <= flown / predicted <= 1.5, (flown, predicted)
+    # the recording replays to the RMS the flight printed (same samples, same window)
+    env = dict(os.environ, RCAC_COMPANION_LOGS=str(tmp_path / "logs"))
+    rep = subprocess.run([sys.executable, "-m", "rcac_companion.cli", "replay",
+                          doc["recording"], "--no-plots", "--json"], capture_output=True,
+                         text=True, env=env, timeout=60)
+    assert rep.returncode == 0, rep.stderr
+    replayed = json.loads(rep.stdout)
+    for axis in ("x", "y", "z", "yaw"):
+        assert replayed["rms"][axis] == pytest.approx(doc["rms"][axis], rel=1e-12)
 
 
 @pytest.mark.slow
@@ -143,7 +153,8 @@ def test_link_cut_mid_flight_the_failsafe_holds_then_lands(tmp_path):
         doc = json.loads(out)
         assert proc.returncode != 0 and doc["result"] == "aborted" and doc["link_lost"]
         assert "link lost" in err.strip().splitlines()[-1]
-        assert "NAV_DLL_ACT" in doc["left_changed"]  # said, with the restore command
+        # said, with the restore command
+        assert set(doc["left_changed"]) == {"NAV_DLL_ACT", "MIS_TAKEOFF_ALT"}
         assert wait_until(lambda: not v.commander.s.armed, 40.0)
         texts = [t for _, _, t in v.stats["statustexts"]]
         order = ["Failsafe activated", "Connection to ground station lost",
@@ -151,6 +162,52 @@ def test_link_cut_mid_flight_the_failsafe_holds_then_lands(tmp_path):
                  "Landing at current position", "Landing detected", "Disarmed by landing"]
         assert [t for t in texts if t in order][-len(order):] == order
         assert v.commander.s.landed and v.commander.s.mode is Mode.HOLD
+
+
+def start_fly(args, tmp_path):
+    env = dict(os.environ, RCAC_COMPANION_LOGS=str(tmp_path / "logs"))
+    return subprocess.Popen([sys.executable, "-m", "rcac_companion.cli", "fly", *args,
+                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_sigterm_mid_flight_lands_and_exits_non_zero(sig, tmp_path):
+    import signal
+
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
+        proc = start_fly(["helix", "--params", "baseline", "--connect", api_url(v),
+                          "--speed-factor", str(SPEED)], tmp_path)
+        assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
+        t = v.time_s
+        assert wait_until(lambda: v.time_s > t + 10.0, 10.0)
+        proc.send_signal(getattr(signal, sig))
+        out, err = proc.communicate(timeout=60)
+        doc = json.loads(out)
+        assert proc.returncode != 0 and doc["result"] == "aborted"
+        assert doc["reason"].startswith("interrupted" if sig == "SIGINT" else "terminated")
+        # brought down by the app: Hold (out of offboard at once), land, disarmed
+        assert doc["landed"] and doc["disarmed"] and not v.commander.s.armed
+        modes = [c for _, c, _ in v.stats["commands"] if c == 176]
+        assert modes, "the app left offboard with DO_SET_MODE"
+        assert v.table["NAV_DLL_ACT"] == 0  # safety parameter restored after landing
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("offset, fence, reason", [
+    ((3.0, 0.0, 0.0), "30,20", "tracking error"),
+    ((0.0, 8.0, 0.0), "5,20", "geofence breach")])
+def test_estimate_glitch_aborts_hold_then_land(offset, fence, reason, tmp_path):
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
+        proc = start_fly(["helix", "--params", "baseline", "--connect", api_url(v),
+                          "--speed-factor", str(SPEED), "--geofence", fence], tmp_path)
+        assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
+        v.model.inject_glitch(v.time_s + 15.0, 3.0, offset)
+        out, err = proc.communicate(timeout=60)
+        doc = json.loads(out)
+        assert proc.returncode != 0 and doc["reason"].startswith(reason), doc["reason"]
+        assert doc["landed"] and doc["disarmed"] and not v.commander.s.armed
 
 
 @pytest.mark.slow
@@ -189,6 +246,16 @@ def test_unreachable_url_is_one_line_within_the_timeout(capsys, logs_tmp):
     assert code == 1 and time.monotonic() - t0 < 10.0
     assert "no autopilot answered on udpin://127.0.0.1:14999 within 1 s" in one_line_error(
         capsys)
+
+
+def test_health_timeout_names_what_is_missing(capsys, logs_tmp):
+    with running_vehicle(speed_factor=1.0, boot_s=1000.0) as v:
+        assert main(["fly", "helix", "--params", "baseline", "--connect", api_url(v),
+                     "--health-timeout", "1.5"]) == 1
+        msg = one_line_error(capsys)
+        assert "vehicle not ready after 1.5 s" in msg
+        assert "global position (GPS)" in msg and "pre-arm checks (armable)" in msg
+        assert "gyro" not in msg and v.stats["param_sets"] == 0
 
 
 @pytest.mark.parametrize("url", ["udp//x", "udpin://127.0.0.1:99999", "http://h:1",
@@ -246,3 +313,10 @@ def test_params_diff_upload_restore_round_trip(tmp_path, capsys, logs_tmp):
         assert main(["params", "restore", str(backup), "--connect", url, "--json"]) == 0
         assert v.table["MC_ROLL_P"] == pytest.approx(6.5)
         assert np.isclose(v.table["MPC_XY_P"], 0.95)
+        every = tmp_path / "all.params"
+        assert main(["params", "backup", "--all", "--connect", url, "--out", str(every)]) == 0
+        from rcac_companion.px4_mapping import read_qgc_params_typed
+
+        values, types = read_qgc_params_typed(every)
+        assert len(values) == len(v.table) and types["SYS_AUTOSTART"] == "INT32"
+        assert values["SYS_AUTOSTART"] == 4001 and values["MPC_XY_P"] == pytest.approx(0.95)

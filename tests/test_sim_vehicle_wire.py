@@ -74,6 +74,12 @@ def test_pymavlink_ground_station_lists_sets_arms_disarms():
         ack = wait_for(conn, "COMMAND_ACK", cond=lambda m: m.command == 400)
         assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
         wait_for(conn, "HEARTBEAT", cond=lambda m: not m.base_mode & 128)
+        # COMMAND_INT as COMMAND_LONG: a mode change to Position, acknowledged
+        conn.mav.command_int_send(1, 1, 0, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 1, 3, 0,
+                                  0, 0, 0, 0)
+        ack = wait_for(conn, "COMMAND_ACK", cond=lambda m: m.command == 176)
+        assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        wait_for(conn, "HEARTBEAT", cond=lambda m: m.custom_mode == 3 << 16)
         # an unknown command: UNSUPPORTED; MAVFTP: a NAK
         conn.mav.command_long_send(1, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0)
         assert wait_for(conn, "COMMAND_ACK", cond=lambda m: m.command == 31000).result == 3

@@ -5,6 +5,7 @@ that falls behind its speed factor, or a link that delays, never shifts the refe
 against the vehicle.
 
 1. **arm and take off** to the mission's ``start_altitude_m`` above where the vehicle stands
+   (MIS_TAKEOFF_ALT, uploaded with the gains)
    (PX4's local z is not zero on the ground: the mission's origin is the ground position
    measured before arming, raised by the start altitude); PX4's Takeoff mode, then Hold;
 2. **offboard**: a position setpoint at the hover point first (PX4 refuses offboard without
@@ -437,8 +438,7 @@ class OffboardFlight:
         self.event("info", f"home (local NED) {np.round(self.home, 2).tolist()}, mission origin "
                    f"{np.round(self.origin, 2).tolist()}")
         # take-off
-        self.phase = "takeoff"
-        await ap.action.set_takeoff_altitude(plan.mission.start_altitude_m)
+        self.phase = "takeoff"  # to MIS_TAKEOFF_ALT, set to the start altitude with the gains
         await ap.action.arm()
         self.event("info", "armed")
         await ap.action.takeoff()

@@ -12,13 +12,14 @@
    the flight's outputs; print the diff. ``dry_run`` stops here.
 4. Upload with read-back; on any failure restore the backup (verified) and stop.
 5. Fly (:class:`rcac_companion.flight.offboard_flight.OffboardFlight`), recorded.
-6. Put back the flight-safety parameters (always) and, with ``restore_after``, the gains.
+6. Put back the flight parameters (always) and, with ``restore_after``, the gains.
 
-Flight-safety parameters: with ``link_loss="land"`` (default) the flight sets NAV_DLL_ACT = 3,
-so that a lost link ends in PX4's "hold, then land" (offboard loss after COM_OF_LOSS_T: with
-no RC, Position mode holds; data link loss after COM_DL_LOSS_T: Hold for COM_FAIL_ACT_T,
-then Land); ``"hold"`` sets 1 (hold until the link returns); ``"keep"`` leaves the vehicle's
-setting. They are backed up and restored with the rest.
+Flight parameters, set for the flight only (backed up, uploaded and verified with the gains,
+restored after landing): MIS_TAKEOFF_ALT, the mission's start altitude (PX4's take-off
+height), and the link-loss action. With ``link_loss="land"`` (default) NAV_DLL_ACT = 3, so
+that a lost link ends in PX4's "hold, then land" (offboard loss after COM_OF_LOSS_T: with no
+RC, Position mode holds; data link loss after COM_DL_LOSS_T: Hold for COM_FAIL_ACT_T, then
+Land); ``"hold"`` sets 1 (hold until the link returns); ``"keep"`` leaves the vehicle's.
 """
 
 from __future__ import annotations
@@ -161,11 +162,12 @@ def flight_stem(logs: Path, mission_name: str) -> Path:
     return logs / "flights" / f"{stamp}-{mission_name}"
 
 
-def safety_targets(link_loss: str) -> dict[str, float]:
-    """The flight-safety parameters a flight sets (see the module docstring)."""
-    if link_loss == "keep":
-        return {}
-    return {"NAV_DLL_ACT": float(LINK_LOSS_ACTIONS[link_loss])}
+def flight_parameters(link_loss: str, start_altitude_m: float) -> dict[str, float]:
+    """The parameters a flight sets for itself (see the module docstring)."""
+    values = {"MIS_TAKEOFF_ALT": float(start_altitude_m)}
+    if link_loss != "keep":
+        values["NAV_DLL_ACT"] = float(LINK_LOSS_ACTIONS[link_loss])
+    return values
 
 
 def write_backup(values: dict[str, float], path: Path, vehicle: str, comment: str) -> None:
@@ -244,7 +246,7 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
         say("waiting for the vehicle to be healthy ...")
         await wait_healthy(ap, req.health_timeout_s)
         params = VehicleParameters(ap.param, types=req.source.types)
-        safety = safety_targets(req.link_loss)
+        safety = flight_parameters(req.link_loss, req.plan.mission.start_altitude_m)
         targets = {**req.source.values, **safety}
         current = await params.read_many(list(targets))
         backup_file = req.out_stem.with_name(req.out_stem.name + "-backup.params")
@@ -371,7 +373,7 @@ def _outcome_json(o: FlightOutcome) -> dict:
 
 async def _restore_after(req: FlyRequest, params: VehicleParameters, backup: dict,
                          safety: dict, outcome: FlightOutcome, summary: dict, say) -> None:
-    """Put back the safety parameters (always) and the gains (``restore_after``), when the
+    """Put back the flight parameters (always) and the gains (``restore_after``), when the
     link allows; say what is left on the vehicle."""
     names = list(safety) + ([n for n in req.source.values] if req.restore_after else [])
     if not names:
@@ -390,8 +392,7 @@ async def _restore_after(req: FlyRequest, params: VehicleParameters, backup: dic
         say(f"could not restore {', '.join(left)}: run `rcac-companion params restore "
             f"{summary['params_backup']} --connect URL`")
     else:
-        what = "gains and flight-safety parameters" if req.restore_after else \
-            "flight-safety parameters"
+        what = "gains and flight parameters" if req.restore_after else "flight parameters"
         say(f"restored the {what} from the backup (verified)")
 
 
