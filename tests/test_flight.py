@@ -67,9 +67,14 @@ def validate_prediction(gains, seeds=3, feedforward=False):
 @pytest.mark.slow
 def test_learn_then_fly_helix_lands_verified_and_as_validate_predicts(gains_file, tmp_path):
     with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
+        rrd = tmp_path / "fly.rrd"
         code, doc, err = fly(["helix", "--gains", str(gains_file), "--clamp", "--connect",
-                              api_url(v), "--speed-factor", str(SPEED)], tmp_path)
+                              api_url(v), "--speed-factor", str(SPEED), "--rerun",
+                              f"save:{rrd}"], tmp_path)
         assert code == 0, err
+        # the live view got every scored sample, and wrote a file Rerun accepts
+        assert doc["rerun"]["dropped"] == 0 and doc["rerun"]["sent"] >= 2900
+        assert doc["rerun"]["rows"]["errors/x"] == doc["rerun"]["sent"] and rrd.stat().st_size
         assert doc["result"] == "completed" and doc["landed"] and doc["disarmed"]
         assert wait_until(lambda: not v.commander.s.armed and v.commander.s.landed, 5)
         # every uploaded parameter is on the vehicle, as the mapping made it (float32)

@@ -437,6 +437,7 @@ class OffboardFlight:
         self.origin = self.home + np.array([0.0, 0.0, -plan.mission.start_altitude_m])
         self.event("info", f"home (local NED) {np.round(self.home, 2).tolist()}, mission origin "
                    f"{np.round(self.origin, 2).tolist()}")
+        self._notify("origin", self.origin.copy())
         # take-off
         self.phase = "takeoff"  # to MIS_TAKEOFF_ALT, set to the start altitude with the gains
         await ap.action.arm()

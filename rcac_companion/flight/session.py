@@ -287,10 +287,7 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         recorder = _open_recorder(req, summary, backup, flown)
         observers.append(recorder)
     if req.rerun:
-        from rcac_companion.records.live import LiveView
-
-        plan = req.plan
-        live = LiveView.open(req.rerun, name=f"fly {plan.mission.name}")
+        live = _LiveAdapter(req.rerun, req.plan)
         observers.append(live)
     display = FlightDisplay(enabled=req.say is not None)
     flight = OffboardFlight(ap, req.plan, observers, stop, display.update)
@@ -300,10 +297,12 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
             outcome = await flight.run()
     finally:
         if recorder is not None:
-            recorder.parameters(flight.now(), "flown", flown)
-            t0 = flight.scoring_window
-            recorder.scoring(*t0)
-            for _t, level, text in ap.log.drain():
+            recorder.scoring(*flight.scoring_window)
+        warnings = ap.log.drain()
+        summary["mavsdk_warnings"] = len(warnings)
+        summary["mavsdk_resends"] = sum("sending again" in text for _, _, text in warnings)
+        if recorder is not None:
+            for _t, level, text in warnings:
                 recorder.event(flight.now(), level, f"mavsdk: {text}")
         if live is not None:
             summary["rerun"] = live.close()
@@ -316,6 +315,38 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
     return outcome
 
 
+class _LiveAdapter:
+    """The Rerun live view as a flight observer: opened once the mission origin is known (so
+    that it can draw the reference path in place), fed every scored sample and every event."""
+
+    def __init__(self, spec: str, plan: FlightPlan) -> None:
+        from rcac_companion.records.live import import_rerun
+
+        self.spec, self.plan, self.view = spec, plan, None
+        import_rerun()  # half a second: now, not while the vehicle waits for the flight
+
+    def origin(self, origin_ned_m) -> None:
+        import numpy as np
+
+        from rcac_companion.records.live import LiveView
+
+        ts = np.linspace(0.0, self.plan.duration_s, int(self.plan.duration_s * 10) + 1)
+        path = np.array([self.plan.reference(t)[0] for t in ts]) + origin_ned_m
+        self.view = LiveView.open(self.spec, name=f"fly {self.plan.mission.name}",
+                                  reference_path_ned_m=path)
+
+    def sample(self, *args) -> None:
+        if self.view is not None:
+            self.view.sample(*args)
+
+    def event(self, t_s: float, level: str, text: str) -> None:
+        if self.view is not None:
+            self.view.event(t_s, f"{level}: {text}")
+
+    def close(self) -> dict | None:
+        return self.view.close() if self.view is not None else None
+
+
 def _open_recorder(req: FlyRequest, summary: dict, backup: dict, flown: dict):
     from rcac_companion.records.recorder import FlightRecorder
 
@@ -325,6 +356,7 @@ def _open_recorder(req: FlyRequest, summary: dict, backup: dict, flown: dict):
                                     "autopilot", "feedforward", "speed_factor") if k in summary}
     rec = FlightRecorder(path, mission_name=req.plan.mission.name, metadata=meta)
     rec.parameters(0.0, "backup", backup)
+    rec.parameters(0.0, "flown", flown)
     try:
         rec.attachment("mission.toml", Path(req.plan.mission.source).read_bytes(),
                        "application/toml")
