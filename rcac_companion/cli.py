@@ -46,6 +46,7 @@ _positive_seconds = _number(float, 0.0, False, "a number of seconds",
                             "a positive number of seconds")
 _non_negative_seconds = _number(float, 0.0, True, "a number", "a non-negative number")
 _positive_int = _number(int, 1, True, "a whole number", "at least 1")
+_positive_number = _number(float, 0.0, False, "a number", "a positive number")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -525,7 +526,7 @@ def _add_fly(sub) -> None:
     fly.add_argument("mission", help="waypoint, helix or the path of a mission .toml file")
     _add_parameter_source(fly)
     _add_connect(fly)
-    fly.add_argument("--speed-factor", type=_positive_seconds, default=1.0, metavar="F",
+    fly.add_argument("--speed-factor", type=_positive_number, default=1.0, metavar="F",
                      help="vehicle seconds per wall second (the simulated vehicle runs at it; "
                      "give PX4 SITL's own); default 1")
     fly.add_argument("--feedforward", action="store_true",
@@ -535,9 +536,9 @@ def _add_fly(sub) -> None:
                      help="mission length [s] (default 60, as validate)")
     fly.add_argument("--settle", type=_non_negative_seconds, default=10.0, metavar="S",
                      help="score the tracking error from this mission time on (default 10)")
-    fly.add_argument("--rate", type=_positive_seconds, default=50.0, metavar="HZ",
+    fly.add_argument("--rate", type=_positive_number, default=50.0, metavar="HZ",
                      help="setpoint rate (default 50 Hz)")
-    fly.add_argument("--max-error", type=_positive_seconds, default=2.0, metavar="M",
+    fly.add_argument("--max-error", type=_positive_number, default=2.0, metavar="M",
                      help="abort when the tracking error exceeds this (default 2 m)")
     fly.add_argument("--geofence", type=_geofence, default=(30.0, 20.0), metavar="R,H",
                      help="abort outside this cylinder about home: radius, height [m] "
@@ -569,7 +570,7 @@ def _add_sim_vehicle(sub) -> None:
         description="A simulated PX4 v1.15 vehicle on MAVLink/UDP, as PX4 SITL: it sends to "
         "14550 (ground station) and 14540 (API/offboard) on 127.0.0.1 from 18570 and 14580, "
         "shifted by --instance, and answers whoever talks to it.")
-    sv.add_argument("--speed-factor", type=_positive_seconds, default=1.0, metavar="F",
+    sv.add_argument("--speed-factor", type=_positive_number, default=1.0, metavar="F",
                     help="vehicle seconds per wall second (default 1)")
     sv.add_argument("--vehicle", default="x500", help="x500 (default) or paper")
     sv.add_argument("--seed", type=int, default=0, help="noise, wind and packet-loss seed")

@@ -12,7 +12,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 from rcac_companion.errors import RcacError
 
@@ -102,7 +101,3 @@ class EmbeddedVehicle:
 
     def __exit__(self, *exc) -> None:
         self.stop()
-
-
-def stats_file(folder: Path) -> Path:
-    return folder / "sim-vehicle-stats.json"

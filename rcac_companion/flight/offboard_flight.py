@@ -39,8 +39,6 @@ import numpy as np
 from rcac_companion.errors import RcacError
 from rcac_companion.missions import Mission, reference
 
-PHASES = ("connect", "parameters", "takeoff", "transfer", "mission", "landing", "done")
-
 
 class FlightAbort(RcacError):
     """A flight stopped before its end; ``reason`` says why."""

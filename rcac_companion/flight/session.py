@@ -35,7 +35,6 @@ from pathlib import Path
 from rcac_companion.errors import RcacError
 from rcac_companion.flight.connection import (
     Autopilot,
-    LinkError,
     connect,
     parse_connection_url,
     wait_healthy,
@@ -245,6 +244,9 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
             say("this is not the rcac-companion simulator: flying a real vehicle or PX4 SITL")
         say("waiting for the vehicle to be healthy ...")
         await wait_healthy(ap, req.health_timeout_s)
+        if await ap.telemetry.armed() or await ap.telemetry.in_air():
+            raise RcacError("the vehicle is armed or in the air: fly starts from a vehicle "
+                            "disarmed on the ground; nothing was changed")
         params = VehicleParameters(ap.param, types=req.source.types)
         safety = flight_parameters(req.link_loss, req.plan.mission.start_altitude_m)
         targets = {**req.source.values, **safety}
@@ -426,7 +428,3 @@ async def _restore_after(req: FlyRequest, params: VehicleParameters, backup: dic
     else:
         what = "gains and flight parameters" if req.restore_after else "flight parameters"
         say(f"restored the {what} from the backup (verified)")
-
-
-__all__ = ["FlyRequest", "ParameterSource", "fly_session", "gains_parameters",
-           "named_parameters", "file_parameters", "flight_stem", "LinkError"]
