@@ -74,26 +74,36 @@ def print_replay(result: dict, out_dir, n_plots: int) -> None:
 
 
 def print_report(doc: dict, out_dir, n_plots: int) -> None:
-    """Flights side by side: RMS per axis, yaw, thrust and torque."""
+    """Flights side by side: RMS per axis and yaw; thrust and torque when a flight has them
+    (in the flight's unit: N and N m for ours, normalized for PX4 setpoints)."""
     console = Console()
-    table = Table(title="RMS per flight (position cm, yaw mrad; thrust and torque in the "
-                  "flight's unit)", box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
-    columns = ("x", "y", "z", "horizontal", "yaw", "thrust", "tau_x", "tau_y", "tau_z")
+    flights = doc["flights"]
+    actuation = ("thrust", "tau_x", "tau_y", "tau_z")
+    shown = [a for a in actuation if any(r["rms"].get(a) is not None for r in flights.values())]
+    title = "RMS per flight (position cm, yaw mrad" + ("; thrust and torque in the flight's "
+                                                      "unit)" if shown else ")")
+    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
     table.add_column("flight", no_wrap=True)
-    for col in columns:
+    for col in ("x", "y", "z", "horizontal", "yaw", *shown):
         table.add_column({"horizontal": "xy", "thrust": "T"}.get(col, col), justify="right")
-    table.add_column("unit T / tau")
-    for label, row in doc["flights"].items():
+    if shown:
+        table.add_column("unit T / tau")
+    for label, row in flights.items():
         rms = row["rms"]
         cells = [_value(rms.get(a), 100.0) for a in POSITION] + [_value(rms.get("yaw"), 1e3)]
-        cells += [_value(rms.get(a), 1.0, ".4g") for a in columns[5:]]
-        units = row["units"]
-        table.add_row(label, *cells, f"{units.get('thrust', '—')} / {units.get('tau_x', '—')}")
+        cells += [_value(rms.get(a), 1.0, ".3g") for a in shown]
+        if shown:
+            units = row["units"]
+            cells.append(f"{units.get('thrust', '—')} / {units.get('tau_x', '—')}")
+        table.add_row(label, *cells)
     console.print(table)
-    for label, row in doc["flights"].items():
+    for label, row in flights.items():
+        reasons: dict[str, list[str]] = {}
         for key, reason in row["unavailable"].items():
-            if key in columns:
-                console.print(f"[dim]{label}: {key} unavailable: {reason}[/dim]")
+            if key in ("x", "y", "z", "horizontal", "yaw", *actuation):
+                reasons.setdefault(reason, []).append(key)
+        for reason, keys in reasons.items():
+            console.print(f"[dim]{label}: {', '.join(keys)} unavailable: {reason}[/dim]")
         if row.get("recovery_note"):
             console.print(f"{label}: {row['recovery_note']}")
     console.print(f"report.json and {n_plots} figures in {out_dir}")
