@@ -144,25 +144,55 @@ def _attitude(plt, log: FlightLog, title: str):
     return fig
 
 
-def write_replay_plots(log: FlightLog, result: dict, directory: Path) -> list[Path]:
-    """Write the figures of one flight into ``directory``; returns their paths."""
+_JOB: tuple | None = None  # (log, result, directory) for the forked figure workers
+
+
+def _figure(name: str) -> Path:
+    """Draw and save one figure of :data:`_JOB` (in this process or a forked worker)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    log, result, directory = _JOB
+    title = log.source.name
+    fig = {"tracking": lambda: _tracking(plt, log, title, result["source"]),
+           "xy_track": lambda: _track(plt, log, title),
+           "error_distribution": lambda: _distribution(plt, log, result, title),
+           "attitude": lambda: _attitude(plt, log, title)}[name]()
+    path = directory / f"{name}.png"
+    fig.savefig(path, dpi=90, pil_kwargs={"compress_level": 1})
+    plt.close(fig)
+    return path
+
+
+def write_replay_plots(log: FlightLog, result: dict, directory: Path) -> list[Path]:
+    """Write the figures of one flight into ``directory``; returns their paths.
+
+    Drawing is most of replay's time, so with two cores and no other thread running the
+    figures are drawn by two forked workers (matplotlib is imported before the fork)."""
+    import os
+    import threading
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401 - imported once, before any fork
+
+    global _JOB
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    title = log.source.name
-    figures = [("tracking", _tracking(plt, log, title, result["source"])),
-               ("xy_track", _track(plt, log, title)),
-               ("error_distribution", _distribution(plt, log, result, title))]
+    names = ["tracking", "xy_track", "error_distribution"]
     if log.attitude is not None and log.attitude.setpoint is not None:
-        figures.append(("attitude", _attitude(plt, log, title)))
-    written = []
-    for name, fig in figures:
-        path = directory / f"{name}.png"
-        fig.savefig(path, dpi=90, pil_kwargs={"compress_level": 1})
-        plt.close(fig)
-        written.append(path)
-    return written
+        names.append("attitude")
+    _JOB = (log, result, directory)
+    try:
+        if (os.cpu_count() or 1) > 1 and hasattr(os, "fork") and threading.active_count() == 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
+                return list(pool.map(_figure, names))
+        return [_figure(n) for n in names]
+    finally:
+        _JOB = None
