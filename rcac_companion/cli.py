@@ -117,6 +117,13 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--out", type=Path, default=None, metavar="DIR",
                      help="folder for figures and comparison.json (default: logs/validate-MISSION)")
     val.add_argument("--no-plots", action="store_true", help="skip the figures")
+    val.add_argument("--against", nargs="+", type=Path, default=None, metavar="FILE",
+                     help="predict real flights instead: PX4 ULogs (.ulg, .ulg.gz) or .npz "
+                     "extracts, each flown in the target with its own setpoints, start and "
+                     "parameters; real vs predicted RMS per flight (no gains file needed)")
+    val.add_argument("--environment", default="default", metavar="NAME",
+                     help="sensors, estimator and delays of the target: default, or px4-gps "
+                     "(PX4's EKF with GPS, as calibrated on real PX4 SITL flights)")
     val.add_argument("--record", type=Path, default=None, metavar="DIR",
                      help="record every simulated flight to DIR/CONTROLLER-seedN.mcap, as fly "
                      "records its flights (for replay and report)")
@@ -230,6 +237,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from sim.sensors import SensorProfile
     from sim.wind import WindProfile
 
+    if args.against:
+        return _validate_against(args)
     gains = load_gains(_gains_path(args.gains))
     mission = load_mission(args.mission)
     mapping = Mapping.parse(args.mapping)
@@ -282,6 +291,37 @@ def cmd_validate(args: argparse.Namespace) -> int:
         from rcac_companion.report_tables import print_validation
 
         print_validation(cmp, out, len(plots))
+    return 0
+
+
+def _environment(name: str, delay: float | None = None, motor_lag=None):
+    from sim.environment import ENVIRONMENTS
+
+    if name not in ENVIRONMENTS:
+        raise RcacError(f"unknown environment {name!r}; choices: {', '.join(ENVIRONMENTS)}")
+    return ENVIRONMENTS[name]
+
+
+def _validate_against(args: argparse.Namespace) -> int:
+    from rcac_companion.progress import progress_bar
+    from rcac_companion.real_flights import compare_flights
+
+    vehicle = _vehicle(args.vehicle)
+    if vehicle.rotors is None:
+        raise RcacError(f"vehicle {vehicle.name!r} has no rotor data for the target plant")
+    env = _environment(args.environment)
+    for path in args.against:
+        if not path.is_file():
+            raise RcacError(f"--against {path}: no such file")
+    with progress_bar(f"predicting {len(args.against)} real flight(s) on {vehicle.name}") as adv:
+        doc = compare_flights(args.against, vehicle, env, args.seeds, progress=adv)
+    doc["environment"] = args.environment
+    if args.json:
+        print(json.dumps(_json_safe(doc), indent=2))
+    else:
+        from rcac_companion.report_tables import print_against
+
+        print_against(doc)
     return 0
 
 

@@ -23,6 +23,10 @@ Trajectory kinds:
   positive) and ``phase_rad``:
   ``r = center + (R cos(w t + phase), R sin(w t + phase), -climb t)``.
 
+A third kind has no file form: ``samples``, a recorded setpoint stream (time, position,
+velocity) held between samples (:func:`sampled_mission`), which is how a real flight's
+setpoints are replayed into the target model.
+
 The built-in missions ``waypoint`` and ``helix`` live in the project's ``missions/`` folder.
 """
 
@@ -48,6 +52,7 @@ class TrajectoryKind(IntEnum):
 
     WAYPOINTS = 0
     HELIX = 1
+    SAMPLES = 2
 
 
 @njit(cache=True)
@@ -56,6 +61,20 @@ def reference(kind, params, t):
 
     ``params`` is :attr:`Mission.params` for ``kind``.
     """
+    if kind == 2:  # samples [n, t_0, n_0, e_0, d_0, vn_0, ve_0, vd_0, t_1, ...], held
+        n = int(params[0])
+        lo, hi = 0, n - 1
+        if t <= params[1]:
+            hi = 0
+        while lo < hi:  # the last sample at or before t
+            mid = (lo + hi + 1) // 2
+            if params[1 + 7 * mid] <= t:
+                lo = mid
+            else:
+                hi = mid - 1
+        b = 1 + 7 * hi
+        return (params[b + 1], params[b + 2], params[b + 3], params[b + 4], params[b + 5],
+                params[b + 6])
     if kind == 0:
         count = int(params[0])
         rn = re = rd = 0.0
@@ -117,6 +136,25 @@ class Mission:
             "duration_s": self.duration_s,
             "frame": self.frame,
         }
+
+
+def sampled_mission(name: str, t_s, position_ned_m, velocity_ned_m_s=None, yaw_rad: float = 0.0,
+                    source: str = "") -> Mission:
+    """A mission that replays a setpoint stream: at time t the last sample at or before t
+    (the first one before it). ``t_s`` (n,) non-decreasing [s], positions (n, 3) local NED
+    [m], velocities (n, 3) [m/s] or None (zero); NaN velocity counts as zero."""
+    t = np.asarray(t_s, dtype=float)
+    pos = np.asarray(position_ned_m, dtype=float).reshape(-1, 3)
+    vel = (np.zeros_like(pos) if velocity_ned_m_s is None
+           else np.nan_to_num(np.asarray(velocity_ned_m_s, dtype=float).reshape(-1, 3)))
+    if t.size == 0 or t.size != pos.shape[0] or pos.shape != vel.shape:
+        raise MissionError(f"{name}: need as many times as positions and velocities")
+    if np.any(np.diff(t) < 0) or not np.all(np.isfinite(t)) or not np.all(np.isfinite(pos)):
+        raise MissionError(f"{name}: sample times must be finite and non-decreasing, "
+                           "positions finite")
+    params = np.concatenate([[float(t.size)], np.column_stack([t, pos, vel]).ravel()])
+    return Mission(name=name, source=source, kind=TrajectoryKind.SAMPLES, params=params,
+                   yaw_rad=float(yaw_rad), start_altitude_m=0.0, duration_s=float(t[-1]))
 
 
 BUILTIN_MISSIONS = ("waypoint", "helix")

@@ -142,3 +142,41 @@ def print_parameter_diff(rows: list[dict], label: str) -> None:
     console.print(table)
     n = sum(r["changes"] for r in rows)
     console.print(f"{n} of {len(rows)} parameters would change")
+
+
+def print_against(doc: dict) -> None:
+    """Real vs predicted figures per real flight (position cm, yaw mrad), one row each, the
+    prediction's ratio to the real horizontal RMS, and each parameter set over the baseline."""
+    from rich import box
+
+    console = Console()
+    table = Table(title=f"real PX4 flights and the target model ({doc['vehicle']}, "
+                  f"environment {doc['environment']}, {doc['seeds']} seeds): RMS of estimate "
+                  "minus setpoint", box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    columns = (("horizontal", "xy", 100, ".1f"), ("x", "x", 100, ".1f"),
+               ("y", "y", 100, ".1f"), ("z", "z", 100, ".1f"), ("yaw", "yaw", 1e3, ".1f"),
+               ("roll_std_deg", "roll std deg", 1.0, ".1f"),
+               ("tilt_max_deg", "tilt max", 1.0, ".0f"),
+               ("roll_rate_rms", "p rms rad/s", 1.0, ".2f"))
+    table.add_column("flight", no_wrap=True)
+    table.add_column("")
+    for _, head, _, _ in columns:
+        table.add_column(head, justify="right")
+    table.add_column("pred/real", justify="right")
+    for f in doc["flights"]:
+        for which in ("real", "predicted"):
+            row = f[which]
+            cells = ["-" if row.get(k) is None else f"{row[k] * s:{fmt}}"
+                     for k, _, s, fmt in columns]
+            ratio = f["ratio"].get("horizontal") if which == "predicted" else None
+            table.add_row(f["label"] if which == "real" else "", which, *cells,
+                          "" if ratio is None else f"{ratio:.2f}",
+                          end_section=which == "predicted")
+    console.print(table)
+    for group, r in doc.get("ratios_to_baseline", {}).items():
+        console.print(f"{group} / baseline (horizontal): real {r['real']:.2f}, predicted "
+                      f"{r['predicted']:.2f}")
+    for f in doc["flights"]:
+        if f["predicted"].get("unstable"):
+            console.print(f"{f['label']}: predicted unstable: "
+                          f"{'; '.join(f['predicted']['unstable'])}")

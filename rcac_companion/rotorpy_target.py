@@ -97,7 +97,7 @@ def fly_rotorpy(scenario: TargetScenario, controller: TargetController, seed: in
     dt = 1.0 / env.rate_loop_hz
     ticks = int(round(scenario.duration_s * env.rate_loop_hz))
     rng = np.random.default_rng(seed)
-    noise = env.sensors.noise_table(ticks + 2, rng)
+    noise = env.sensors.noise_table(ticks + 2, rng, env.rate_loop_hz)
     delay = int(round(env.sensors.delay_s / dt))
     gyro_coef = env.sensors.gyro_filter(env.rate_loop_hz)
     gyro_state = np.zeros((3, 2))

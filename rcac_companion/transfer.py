@@ -50,7 +50,8 @@ RECORD_HZ = 100.0
 
 # record columns
 R_T, R_POS, R_VEL, R_EULER, R_REF, R_YAW_REF, R_THRUST, R_TORQUE = 0, 1, 4, 7, 10, 13, 14, 15
-R_SIZE = 18
+R_EST, R_RATES = 18, 21
+R_SIZE = 24
 STATUS_OK, STATUS_NONFINITE, STATUS_ASTRAY, STATUS_TILT = 0, 1, 2, 3
 
 
@@ -88,6 +89,8 @@ class TargetScenario:
         feedforward: send the mission's velocity as feed-forward (PX4: vel_ff; P-PI: the
             velocity feed-forward option). Off: position-only setpoints, as the paper's helix.
         settle_s: metrics ignore the first ``settle_s`` seconds [s].
+        start_ned_m: where the vehicle hovers at t = 0 [m, local NED] (the mission's origin
+            by default: the paper's helix then starts 1 m away).
     """
 
     mission: Mission
@@ -96,6 +99,7 @@ class TargetScenario:
     duration_s: float = 60.0
     feedforward: bool = False
     settle_s: float = 10.0
+    start_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and 0.0 < self.duration_s <= MAX_FLIGHT_S):
@@ -114,6 +118,9 @@ class TargetRun:
         label: controller label; seed: noise and wind seed.
         t, position, velocity, euler, reference, yaw_reference: signals (NED, rad).
         thrust [N], torque [N m, FRD]: produced by the rotors.
+        estimate: the position the controller saw (NED [m]: noisy, delayed, with the
+            estimator's error), as PX4's vehicle_local_position reports it.
+        rates: true body rates [rad/s, FRD].
         stable: False if the run was stopped (see the module docstring); message says why.
         settle_s: start of the scored window [s].
     """
@@ -131,14 +138,19 @@ class TargetRun:
     stable: bool
     message: str
     settle_s: float
+    estimate: np.ndarray | None = None
+    rates: np.ndarray | None = None
 
-    def metrics(self) -> dict[str, float] | None:
+    def metrics(self, of: str = "truth") -> dict[str, float] | None:
         """RMS over t >= settle_s of the position error per axis and horizontal [m], yaw
-        error [rad], thrust [N] and each torque component [N m]; None if unstable."""
+        error [rad], thrust [N] and each torque component [N m]; None if unstable.
+        ``of="estimate"`` scores the estimate against the reference, as a real flight's log
+        is scored (PX4's estimate vs its setpoint)."""
         if not self.stable:
             return None
         sel = self.t >= self.settle_s
-        err = self.position[sel] - self.reference[sel]
+        pos = self.position if of == "truth" else self.estimate
+        err = pos[sel] - self.reference[sel]
         yaw = (self.euler[sel, 2] - self.yaw_reference[sel] + np.pi) % (2 * np.pi) - np.pi
 
         def rms(v):
@@ -155,7 +167,8 @@ class TargetRun:
 @njit(cache=True)
 def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, plant, rotor_xy,
                  rotor_dir, wind, noise, gyro_coef, traj_kind, traj, yaw_ref, use_vff, prm,
-                 mixer, gains, opts, rotor_from_wrench, max_rotor_thrust, record_every, rec):
+                 mixer, gains, opts, rotor_from_wrench, max_rotor_thrust, record_every, rec,
+                 command_delay):
     n_rot = rotor_dir.size
     work = np.empty((5, x.size))
     line = np.empty((delay + 1, 13))
@@ -175,6 +188,11 @@ def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, pl
         line[k % (delay + 1)] = x[:13]
         rn, re, rd, vn, ve, vd = reference(traj_kind, traj, t)
         if k % rate_every == 0:
+            if command_delay > 0.0:  # the setpoint reaches the controller this much later
+                sn, se, sd, svn, sve, svd = reference(traj_kind, traj, max(t - command_delay,
+                                                                           0.0))
+            else:
+                sn, se, sd, svn, sve, svd = rn, re, rd, vn, ve, vd
             d = line[(k - delay) % (delay + 1)] if k >= delay else line[0]
             nz = noise[tick]
             for i in range(3):
@@ -184,8 +202,8 @@ def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, pl
             q = perturb_quaternion(d[6], d[7], d[8], d[9], nz[N_ATT], nz[N_ATT + 1],
                                    nz[N_ATT + 2])
             meas[6], meas[7], meas[8], meas[9] = q[0], q[1], q[2], q[3]
-            ref[0], ref[1], ref[2] = rn, re, rd
-            ref[3], ref[4], ref[5] = vn * use_vff, ve * use_vff, vd * use_vff
+            ref[0], ref[1], ref[2] = sn, se, sd
+            ref[3], ref[4], ref[5] = svn * use_vff, sve * use_vff, svd * use_vff
             ref[6] = yaw_ref
             if kind == 0:
                 px4_update(tick, pos_every, att_every, dt_rate, meas, ref, prm, mixer, mem_px4, u)
@@ -207,6 +225,9 @@ def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, pl
             rec[row, 10], rec[row, 11], rec[row, 12] = rn, re, rd
             rec[row, 13] = yaw_ref
             rec[row, 14], rec[row, 15], rec[row, 16], rec[row, 17] = thrust, tx, ty, tz
+            for i in range(3):
+                rec[row, R_EST + i] = meas[i]
+                rec[row, R_RATES + i] = x[10 + i]
             row += 1
         plant_step(x, h, w_cmd, wind[k], plant, rotor_xy, rotor_dir, work)
         for j in range(x.size):
@@ -263,7 +284,7 @@ def fly_target(scenario: TargetScenario, controller: TargetController, seed: int
     h = 1.0 / env.physics_hz
     nsteps = int(round(scenario.duration_s * env.physics_hz))
     rng = np.random.default_rng(seed)
-    noise = env.sensors.noise_table(nsteps // env.rate_every + 2, rng)
+    noise = env.sensors.noise_table(nsteps // env.rate_every + 2, rng, env.rate_loop_hz)
     wind = wind_series(env.wind, nsteps, h, rng)
     gyro_coef = env.sensors.gyro_filter(env.rate_loop_hz)
     mixer = vehicle.rotors.normalized_mixer()
@@ -271,14 +292,14 @@ def fly_target(scenario: TargetScenario, controller: TargetController, seed: int
     rotor_from_wrench = np.linalg.pinv(vehicle.rotors.effectiveness())
     record_every = max(1, int(round(env.physics_hz / RECORD_HZ)))
     rec = np.empty((nsteps // record_every + 1, R_SIZE))
-    x = hover_state(vehicle)
+    x = hover_state(vehicle, scenario.start_ned_m)
     mission = scenario.mission
     status, steps, rows = _target_loop(
         int(controller.kind), x, nsteps, h, env.rate_every, env.position_every,
         env.attitude_every, env.delay_steps, plant, rotor_xy, rotor_dir, wind, noise, gyro_coef,
         int(mission.kind), mission.params, float(mission.yaw_rad), float(scenario.feedforward),
         prm, mixer, gains, opts, rotor_from_wrench, vehicle.rotors.max_thrust_per_rotor_n,
-        record_every, rec)
+        record_every, rec, env.command_delay_s)
     rec = rec[:rows]
     message = {
         STATUS_OK: "",
@@ -297,4 +318,5 @@ def fly_target(scenario: TargetScenario, controller: TargetController, seed: int
         reference=rec[:, R_REF:R_REF + 3], yaw_reference=rec[:, R_YAW_REF],
         thrust=rec[:, R_THRUST], torque=rec[:, R_TORQUE:R_TORQUE + 3],
         stable=status == STATUS_OK, message=message, settle_s=scenario.settle_s,
+        estimate=rec[:, R_EST:R_EST + 3], rates=rec[:, R_RATES:R_RATES + 3],
     )

@@ -22,6 +22,8 @@ class TargetEnvironment:
         rate_loop_hz, attitude_loop_hz, position_loop_hz: controller rates [Hz].
         sensors: what the controller sees.
         wind: wind and gusts.
+        command_delay_s: setpoints reach the controller this much later [s] (real PX4 SITL
+            took about 60 ms from the companion's send to trajectory_setpoint).
     """
 
     physics_hz: float = 1000.0
@@ -30,8 +32,11 @@ class TargetEnvironment:
     position_loop_hz: float = 100.0
     sensors: SensorProfile = field(default_factory=SensorProfile)
     wind: WindProfile = field(default_factory=WindProfile)
+    command_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (self.command_delay_s >= 0.0 and self.command_delay_s < 10.0):
+            raise ValueError(f"command_delay_s must be in [0, 10) s, got {self.command_delay_s}")
         pairs = ((self.physics_hz, self.rate_loop_hz, "rate_loop_hz", "physics_hz"),
                  (self.rate_loop_hz, self.attitude_loop_hz, "attitude_loop_hz", "rate_loop_hz"),
                  (self.rate_loop_hz, self.position_loop_hz, "position_loop_hz", "rate_loop_hz"))
@@ -58,3 +63,7 @@ class TargetEnvironment:
     def delay_steps(self) -> int:
         """Feedback delay in physics steps."""
         return round(self.sensors.delay_s * self.physics_hz)
+
+
+ENVIRONMENTS: dict[str, TargetEnvironment] = {"default": TargetEnvironment()}
+"""Named environments (``--environment NAME``)."""

@@ -36,7 +36,7 @@ from numba import njit
 from sim.environment import TargetEnvironment
 from sim.px4_autopilot import S_Q_SP, S_SIZE, S_THRUST, parameter_vector, px4_update
 from sim.px4_parameters import CONTROL_PARAMETERS
-from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, biquad, perturb_quaternion
+from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, SensorNoise, biquad, perturb_quaternion
 from sim.target_plant import P_WMAX, P_WMIN, plant_parameters, plant_step, rotor_wrench
 from sim.vehicles import VehicleProfile
 from sim.wind import WindStream
@@ -176,7 +176,8 @@ class VehicleModel:
         self.glitch = np.array([math.inf, math.inf, 0.0, 0.0, 0.0])
         self.counters = np.zeros(4, dtype=np.int64)
         self.work = np.empty((5, self.x.size))
-        self.noise = env.sensors.noise_table(NOISE_BLOCK_TICKS, self.rng)
+        self.sensor_noise = SensorNoise(env.sensors, env.rate_loop_hz, self.rng)
+        self.noise = self.sensor_noise.next(NOISE_BLOCK_TICKS)
         self.prm = parameter_vector({})
         self.active = False
 
@@ -212,7 +213,7 @@ class VehicleModel:
         ticks = steps // env.rate_every + 1
         if self.counters[C_NOISE] + ticks > self.noise.shape[0]:
             rest = self.noise[self.counters[C_NOISE]:]
-            self.noise = np.vstack([rest, env.sensors.noise_table(NOISE_BLOCK_TICKS, self.rng)])
+            self.noise = np.vstack([rest, self.sensor_noise.next(NOISE_BLOCK_TICKS)])
             self.counters[C_NOISE] = 0
         _advance(self.x, steps, self.h, env.rate_every, env.position_every, env.attitude_every,
                  env.delay_steps, self.plant, self.rotor_xy, self.rotor_dir,

@@ -286,6 +286,10 @@ def read_flight_log(path: Path) -> FlightLog:
         from rcac_companion.records.mcap_reader import read_mcap as reader
     elif head.startswith(ULOG_MAGIC):
         from rcac_companion.records.ulog_reader import read_ulog as reader
+    elif head.startswith(b"PK\x03\x04") and path.suffix == ".npz":
+        from rcac_companion.records.ulog_extract import read_extract as reader
+    elif head.startswith(b"\x1f\x8b"):
+        return _read_gzipped(path)
     else:
         raise _unknown_format(path, head)
     try:
@@ -296,6 +300,25 @@ def read_flight_log(path: Path) -> FlightLog:
         # content of a valid container that this reader does not understand
         raise FlightLogError(f"{path}: unexpected content ({type(exc).__name__}: "
                              f"{str(exc)[:120]})") from None
+
+
+def _read_gzipped(path: Path) -> FlightLog:
+    """A gzip-compressed log (``flight.ulg.gz``): unpacked to a temporary file and read."""
+    import gzip
+    import shutil
+    import tempfile
+
+    inner = path.name[:-3] if path.name.endswith(".gz") else path.name + ".log"
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / inner
+        try:
+            with gzip.open(path, "rb") as src, open(out, "wb") as dst:
+                shutil.copyfileobj(src, dst)
+        except (OSError, EOFError) as exc:
+            raise FlightLogError(f"{path}: damaged gzip file ({exc})") from None
+        log = read_flight_log(out)
+    log.source = path
+    return log
 
 
 def _unknown_format(path: Path, head: bytes) -> FlightLogError:

@@ -301,6 +301,12 @@ def read_ulog(path: Path) -> FlightLog:
     """
     path = Path(path)
     ulog, warnings = _parse(path)
+    return flight_log_from(path, ulog, warnings)
+
+
+def flight_log_from(path: Path, ulog, warnings: list[str], kind: str = "ulog") -> FlightLog:
+    """A FlightLog from a parsed ULog, or anything with its reading interface (an ``.npz``
+    extract: :mod:`rcac_companion.records.ulog_extract`)."""
     r = _Reader(path, ulog, warnings)
     attitude, quaternion = r.attitude()
     estimate = r.estimate()
@@ -318,7 +324,7 @@ def read_ulog(path: Path) -> FlightLog:
     thrust, torque = r.actuation()
     initial, changes = r.parameters()
     return FlightLog(
-        source=path, kind="ulog", t=t, position=pos, velocity=vel,
+        source=path, kind=kind, t=t, position=pos, velocity=vel,
         position_setpoint=position_sp, yaw=heading, yaw_setpoint=yaw_sp,
         airborne_intervals=r.airborne(), attitude=attitude, quaternion=quaternion,
         rates=r.rates(), thrust=thrust, torque=torque, tracking=None, modes=r.modes(end_s),
