@@ -69,8 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run length [s] (default: the mission's duration_s, 100 s)")
     learn.add_argument("--hyperparameters", default="default", metavar="NAME|PATH",
                        help="preset (default, paper, paper-literal) or a .toml file")
-    learn.add_argument("--vehicle", default="paper",
-                       help="source vehicle profile: paper (default) or x500")
+    learn.add_argument("--vehicle", default="paper", metavar="NAME|PATH",
+                       help="source vehicle profile: paper (default), x500, sih-quadx or a "
+                       "vehicle .toml file")
     learn.add_argument("--integrator", choices=("dopri5", "rk4"), default="dopri5",
                        help="dopri5: adaptive Dormand-Prince 5(4), rtol 1e-8 (default); "
                        "rk4: fixed-step RK4")
@@ -95,7 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("gains", nargs="?", type=Path, default=None,
                      help="gains file (default: logs/gains.toml, as written by learn)")
     val.add_argument("--mission", default="helix", help="waypoint, helix (default) or a path")
-    val.add_argument("--vehicle", default="x500", help="target vehicle: x500 (default) or paper")
+    val.add_argument("--vehicle", default="x500", metavar="NAME|PATH",
+                     help="target vehicle: x500 (default), paper, sih-quadx or a vehicle "
+                     ".toml file")
     val.add_argument("--target", choices=("plant", "rotorpy"), default="plant",
                      help="plant: this project's target plant (default); rotorpy: RotorPy's "
                      "multirotor (optional extra; about 3x real time, control at 250 Hz)")
@@ -170,7 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
         "refused unless --clamp.")
     export.add_argument("gains", nargs="?", type=Path, default=None,
                         help="gains file (default: logs/gains.toml)")
-    export.add_argument("--vehicle", default="x500", help="x500 (default) or paper")
+    export.add_argument("--vehicle", default="x500", metavar="NAME|PATH",
+                        help="x500 (default), paper, sih-quadx or a vehicle .toml file")
     export.add_argument("--mapping", default="matched",
                         help="matched (default), structure-aware, one-to-one")
     export.add_argument("--xy", default="mean", choices=("mean", "x", "y"),
@@ -206,11 +210,13 @@ def _writable_folder(path: Path) -> None:
         raise RcacError(f"{path}: {probe} is not writable")
 
 
-def _vehicle(name: str):
+def _vehicle(name_or_path: str):
+    """The profile of ``--vehicle``: a built-in name (paper, x500, sih-quadx) or the path of a
+    vehicle file; an unknown name or a bad file is one line (VehicleError, a ValueError)."""
     from sim.vehicles import get_vehicle
 
     try:
-        return get_vehicle(name)
+        return get_vehicle(name_or_path)
     except ValueError as exc:
         raise RcacError(str(exc)) from None
 
@@ -254,6 +260,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
         from rcac_companion.rotorpy_target import fly_rotorpy, require_rotorpy
 
         require_rotorpy()
+        if vehicle.rotors.thrust_model != "quadratic":
+            raise RcacError(f"--target rotorpy: RotorPy's rotors are quadratic in speed; vehicle "
+                            f"{vehicle.name!r} has a {vehicle.rotors.thrust_model} thrust model")
         if args.gusts:
             raise RcacError("--gusts is not supported with --target rotorpy")
         rates = {"rate_loop_hz": 250.0, "attitude_loop_hz": 250.0, "position_loop_hz": 50.0}
@@ -535,9 +544,9 @@ def _add_parameter_source(p: argparse.ArgumentParser) -> None:
     group.add_argument("--params", default=None, metavar="baseline|degraded|FILE",
                        help="a PX4 parameter set instead: baseline (PX4 v1.15 defaults), "
                        "degraded (every default gain x 0.5), or a .params / .json file")
-    p.add_argument("--vehicle", default="x500",
+    p.add_argument("--vehicle", default="x500", metavar="NAME|PATH",
                    help="vehicle profile for the mapping (and the simulated vehicle): x500 "
-                   "(default) or paper")
+                   "(default), paper, sih-quadx or a vehicle .toml file")
     p.add_argument("--clamp", action="store_true",
                    help="bring mapped values outside PX4's ranges into range, compensated "
                    "(as validate does); without it they are refused")
@@ -612,7 +621,8 @@ def _add_sim_vehicle(sub) -> None:
         "shifted by --instance, and answers whoever talks to it.")
     sv.add_argument("--speed-factor", type=_positive_number, default=1.0, metavar="F",
                     help="vehicle seconds per wall second (default 1)")
-    sv.add_argument("--vehicle", default="x500", help="x500 (default) or paper")
+    sv.add_argument("--vehicle", default="x500", metavar="NAME|PATH",
+                    help="x500 (default), paper, sih-quadx or a vehicle .toml file")
     sv.add_argument("--seed", type=int, default=0, help="noise, wind and packet-loss seed")
     sv.add_argument("--instance", type=int, default=0, metavar="N",
                     help="shift every port by N, as PX4 SITL instances do (default 0)")
@@ -655,15 +665,17 @@ def _add_param_steps(psub) -> None:
         p = psub.add_parser(name, help=helptext, description=helptext[0].upper() + helptext[1:])
         if name == "restore":
             p.add_argument("backup", type=Path, help="the .params file (a fly backup)")
-            p.add_argument("--vehicle", default="x500", help="simulated vehicle profile when "
-                           "no --connect (default x500)")
+            p.add_argument("--vehicle", default="x500", metavar="NAME|PATH",
+                           help="simulated vehicle profile when no --connect: x500 (default), "
+                           "paper, sih-quadx or a vehicle .toml file")
         elif name == "backup":
             p.add_argument("--all", action="store_true",
                            help="every parameter the vehicle has (default: the gains)")
             p.add_argument("--out", type=Path, default=None, metavar="FILE",
                            help="default logs/params/backup-<UTC time>.params")
-            p.add_argument("--vehicle", default="x500", help="simulated vehicle profile when "
-                           "no --connect (default x500)")
+            p.add_argument("--vehicle", default="x500", metavar="NAME|PATH",
+                           help="simulated vehicle profile when no --connect: x500 (default), "
+                           "paper, sih-quadx or a vehicle .toml file")
         else:
             _add_parameter_source(p)
             if name == "upload":

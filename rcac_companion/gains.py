@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from rcac_companion.config_fields import REQUIRED, Fields, read_toml
 from rcac_companion.controller import LOOPS
 from rcac_companion.errors import GainsFileError
+from sim.toml_fields import REQUIRED, Fields, read_toml
 
 FORMAT = "rcac-companion/gains/1"
 GAIN_UNITS = {

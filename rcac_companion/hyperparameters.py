@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rcac_companion.config_fields import REQUIRED, Fields, read_toml
 from rcac_companion.controller import LOOPS, ControllerOptions, ThrustMode
 from rcac_companion.errors import HyperparameterError
+from sim.toml_fields import REQUIRED, Fields, read_toml
 
 __all__ = ["HyperparameterError", "Hyperparameters", "LoopHyperparameters", "PRESETS",
            "controller_options", "filter_arrays", "load_hyperparameters", "preset_path"]

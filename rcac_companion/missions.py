@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from rcac_companion.config_fields import REQUIRED, Fields, read_toml
 from rcac_companion.errors import MissionError
+from sim.toml_fields import REQUIRED, Fields, read_toml
 
 FRAMES = ("local_ned",)
 

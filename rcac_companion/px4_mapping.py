@@ -106,7 +106,11 @@ class Px4Mapping:
 
 
 def torque_per_unit(vehicle: VehicleProfile) -> tuple[float, float, float]:
-    """Body torque [N m] per normalized PX4 roll, pitch, yaw unit for this vehicle."""
+    """Body torque [N m] per normalized PX4 roll, pitch, yaw unit for this vehicle: what PX4
+    really produces per unit, i.e. the vehicle's physical effectiveness times the mixer PX4
+    builds from its own allocation settings (the profile's CA_* geometry and KM, or the
+    physical ones when the profile gives none), times the full thrust of one rotor
+    (:meth:`sim.vehicles.Rotors.torque_per_unit_nm`)."""
     if vehicle.rotors is None:
         raise RcacError(f"vehicle {vehicle.name!r} has no rotor data: no PX4 mapping")
     return vehicle.rotors.torque_per_unit_nm()

@@ -33,11 +33,10 @@ from sim.px4_autopilot import S_SIZE, parameter_vector, px4_update
 from sim.rotations import quat_to_rotation, rotation_to_euler321
 from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, biquad, perturb_quaternion
 from sim.target_plant import (
-    P_WMAX,
-    P_WMIN,
     hover_state,
     plant_parameters,
     plant_step,
+    rotor_command,
     rotor_wrench,
 )
 from sim.vehicles import VehicleProfile
@@ -211,7 +210,7 @@ def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, pl
                 ppi_update(tick, pos_every, dt_rate, meas, ref, gains, opts, plant[0], plant[4],
                            rotor_from_wrench, max_rotor_thrust, mem_ppi, u)
             for i in range(n_rot):
-                w_cmd[i] = max(plant[P_WMAX] * math.sqrt(u[i]), plant[P_WMIN])
+                w_cmd[i] = rotor_command(u[i], plant)
             tick += 1
         if k % record_every == 0 and row < rec.shape[0]:
             rot = quat_to_rotation(x[6], x[7], x[8], x[9])

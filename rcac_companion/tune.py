@@ -45,7 +45,6 @@ from pathlib import Path
 
 import numpy as np
 
-from rcac_companion.config_fields import REQUIRED, Fields, read_toml
 from rcac_companion.controller import LOOPS
 from rcac_companion.errors import RcacError
 from rcac_companion.hyperparameters import (
@@ -53,6 +52,7 @@ from rcac_companion.hyperparameters import (
     LoopHyperparameters,
     load_hyperparameters,
 )
+from sim.toml_fields import REQUIRED, Fields, read_toml
 
 FIELDS = ("r_theta", "r_z", "pole_scale")
 SCALES = ("log", "linear")

@@ -37,7 +37,7 @@ from sim.environment import TargetEnvironment
 from sim.px4_autopilot import S_Q_SP, S_SIZE, S_THRUST, parameter_vector, px4_update
 from sim.px4_parameters import CONTROL_PARAMETERS
 from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, SensorNoise, biquad, perturb_quaternion
-from sim.target_plant import P_WMAX, P_WMIN, plant_parameters, plant_step, rotor_wrench
+from sim.target_plant import P_WMIN, plant_parameters, plant_step, rotor_command, rotor_wrench
 from sim.vehicles import VehicleProfile
 from sim.wind import WindStream
 
@@ -98,7 +98,7 @@ def _advance(x, steps, h, rate_every, pos_every, att_every, delay, plant, rotor_
                 px4_update(counters[C_TICK], pos_every, att_every, h * rate_every, meas, sp,
                            prm, mixer, mem, u)
                 for i in range(n_rot):
-                    w_cmd[i] = max(plant[P_WMAX] * math.sqrt(u[i]), plant[P_WMIN])
+                    w_cmd[i] = rotor_command(u[i], plant)
             else:
                 for i in range(n_rot):
                     u[i] = 0.0
@@ -163,13 +163,13 @@ class VehicleModel:
         self.x = np.zeros(13 + r.count)
         self.x[0:3] = start_ned_m
         self.x[6], self.x[9] = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-        self.x[13:] = r.speed_min_rad_s
+        self.x[13:] = self.plant[P_WMIN]
         delay = env.delay_steps
         self.line = np.tile(self.x[:13], (delay + 1, 1))
         self.gyro_state = np.zeros((3, 2))
         self.mem = np.zeros(S_SIZE)
         self.u = np.zeros(r.count)
-        self.w_cmd = np.full(r.count, r.speed_min_rad_s)
+        self.w_cmd = np.full(r.count, self.plant[P_WMIN])
         self.meas = self.x[:13].copy()
         self.ref = np.zeros(7)
         self.position_valid = np.ones(3)

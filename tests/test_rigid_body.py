@@ -95,7 +95,8 @@ def test_quaternion_rate_preserves_norm(q, w):
 
 def test_vehicle_profiles_validate():
     assert get_vehicle("paper").mass_kg == 1.56
-    with pytest.raises(ValueError, match="unknown vehicle 'nope'; known vehicles: paper, x500"):
+    with pytest.raises(ValueError,
+                       match="unknown vehicle 'nope'; known vehicles: paper, sih-quadx, x500"):
         get_vehicle("nope")
     with pytest.raises(ValueError, match="mass_kg must be positive"):
         VehicleProfile("bad", 0.0, (1.0, 1.0, 1.0))

@@ -1,7 +1,8 @@
 """Typed reading of TOML tables, with errors that name the file and the key.
 
-Mission, hyperparameter and gains files share these checks so that every malformed file is
-reported the same way: ``<file>: <key>: <what is wrong>``.
+Vehicle, mission, hyperparameter and gains files share these checks so that every malformed
+file is reported the same way: ``<file>: <key>: <what is wrong>``. It lives in ``sim`` (which
+never imports ``rcac_companion``) so that :mod:`sim.vehicle_files` can use it too.
 """
 
 from __future__ import annotations
