@@ -21,7 +21,7 @@ from sim.px4_parameters import GAIN_PARAMETERS, px4_defaults
 from sim.vehicles import X500
 from sim_helpers import api_url, running_vehicle
 
-SPEED = 20.0
+SPEED = 10.0  # a tenth of the flight time; twice that is at the edge on a busy 2-core machine
 
 
 @pytest.fixture

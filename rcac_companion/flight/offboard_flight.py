@@ -39,6 +39,8 @@ import numpy as np
 from rcac_companion.errors import RcacError
 from rcac_companion.missions import Mission, reference
 
+MIN_LINK_TIMEOUT_WALL_S = 0.5  # a faster-than-real-time simulator still gets this much
+
 
 class FlightAbort(RcacError):
     """A flight stopped before its end; ``reason`` says why."""
@@ -87,7 +89,9 @@ class FlightPlan:
         hold_s: hold at the start point before the mission [s].
         max_error_m: abort when the tracking error exceeds this [m].
         geofence: the fence about home.
-        link_timeout_s: no position estimate for this long (flight time) is a lost link [s].
+        link_timeout_s: no position estimate for this long (flight time) is a lost link [s];
+            at least half a second of wall time with a speed factor (a machine busy for a
+            moment is not a lost link).
         takeoff_timeout_s, landing_timeout_s: flight-time limits of those phases [s].
     """
 
@@ -233,6 +237,7 @@ class _Telemetry:
         self.quaternion = (1.0, 0.0, 0.0, 0.0)
         self.rates = (0.0, 0.0, 0.0)
         self.last_position_t = -math.inf
+        self.last_position_wall = -math.inf
         self.mode = None
         self.armed = False
         self.in_air = False
@@ -256,6 +261,7 @@ class _Telemetry:
             self.position = np.array([p.north_m, p.east_m, p.down_m])
             self.velocity = np.array([v.north_m_s, v.east_m_s, v.down_m_s])
             self.last_position_t = self.clock()
+            self.last_position_wall = time.monotonic()
             self.on_state(self.last_position_t, self.position, self.velocity)
 
     async def _attitude(self, tel) -> None:
@@ -378,10 +384,11 @@ class OffboardFlight:
         """Raise FlightAbort when the flight must stop."""
         if self.stop_event.is_set():
             raise FlightAbort(self.stop_reason)
-        t = self.now()
-        if t - self.tel.last_position_t > self.plan.link_timeout_s:
+        silent_wall = time.monotonic() - self.tel.last_position_wall
+        if silent_wall > max(self.plan.link_timeout_s / self.plan.speed_factor,
+                             MIN_LINK_TIMEOUT_WALL_S):
             raise FlightAbort(f"link lost: no position estimate for "
-                              f"{t - self.tel.last_position_t:.1f} s", link_lost=True)
+                              f"{silent_wall * self.plan.speed_factor:.1f} s", link_lost=True)
         pos = self.tel.position
         if pos is None:
             return
