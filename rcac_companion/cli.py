@@ -111,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="send the mission's velocity as feed-forward (default: position only)")
     val.add_argument("--mapping", default="matched",
                      help="gains to PX4: matched (default), structure-aware, one-to-one")
+    val.add_argument("--min-phase-margin", type=_fraction, default=45.0, metavar="DEG",
+                     help="lower each mapped attitude P until its attitude loop has this phase "
+                     "margin on the vehicle (default 45; 0: off)")
     val.add_argument("--motor-lag", type=_positive_seconds, default=None, metavar="S",
                      help="motor time constant up [s] (down is twice it); default the vehicle's")
     val.add_argument("--delay", type=_non_negative_seconds, default=None, metavar="S",
@@ -124,6 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="predict real flights instead: PX4 ULogs (.ulg, .ulg.gz) or .npz "
                      "extracts, each flown in the target with its own setpoints, start and "
                      "parameters; real vs predicted RMS per flight (no gains file needed)")
+    val.add_argument("--estimator", choices=("drawn", "recorded"), default="drawn",
+                     help="with --against: the environment's estimator error drawn per seed "
+                     "(default), or each flight's own (estimate minus the simulator's truth, "
+                     "when the log has it)")
     val.add_argument("--environment", default="default", metavar="NAME",
                      help="sensors, estimator and delays of the target: default, or px4-gps "
                      "(PX4's EKF with GPS, as calibrated on real PX4 SITL flights)")
@@ -181,6 +188,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="PX4 shares x and y gains: which to use (default mean)")
     export.add_argument("--clamp", action="store_true",
                         help="bring out-of-range values into range (compensated, reported)")
+    export.add_argument("--min-phase-margin", type=_fraction, default=45.0, metavar="DEG",
+                        help="lower each attitude P until its attitude loop has this phase "
+                        "margin on the vehicle (default 45; 0: off)")
+    export.add_argument("--environment", default="default", metavar="NAME",
+                        help="delays and filters for the margin check: default or px4-gps")
     export.add_argument("--out", type=Path, default=None, metavar="PREFIX",
                         help="output path without suffix (default: logs/params/VEHICLE)")
     export.add_argument("--json", action="store_true", help="print the parameters as JSON")
@@ -282,6 +294,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         _writable_folder(args.record)
     with progress_bar(f"validate {mission.name} on {vehicle.name}") as advance:
         cmp = compare(scenario, gains, args.seeds, mapping, progress=advance,
+                      min_phase_margin_deg=args.min_phase_margin,
                       **({"fly": fly} if fly else {}))
     out.mkdir(parents=True, exist_ok=True)
     doc = cmp.as_json() | {"gains_file": str(args.gains or _gains_path(None)),
@@ -323,7 +336,8 @@ def _validate_against(args: argparse.Namespace) -> int:
         if not path.is_file():
             raise RcacError(f"--against {path}: no such file")
     with progress_bar(f"predicting {len(args.against)} real flight(s) on {vehicle.name}") as adv:
-        doc = compare_flights(args.against, vehicle, env, args.seeds, progress=adv)
+        doc = compare_flights(args.against, vehicle, env, args.seeds, progress=adv,
+                              estimator=args.estimator)
     doc["environment"] = args.environment
     if args.json:
         print(json.dumps(_json_safe(doc), indent=2))
@@ -412,13 +426,19 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def cmd_params_export(args: argparse.Namespace) -> int:
     from rcac_companion.gains import load_gains
     from rcac_companion.paths import logs_dir
-    from rcac_companion.px4_mapping import Mapping, gains_to_px4, write_qgc_params
+    from rcac_companion.px4_mapping import (
+        Mapping,
+        gains_to_px4,
+        with_phase_margin,
+        write_qgc_params,
+    )
 
     path = _gains_path(args.gains)
     gains = load_gains(path)
     vehicle = _vehicle(args.vehicle)
-    mapped = gains_to_px4(gains.values, vehicle, Mapping.parse(args.mapping), args.xy,
-                          clamp=args.clamp)
+    mapped = with_phase_margin(gains_to_px4(gains.values, vehicle, Mapping.parse(args.mapping),
+                                            args.xy, clamp=args.clamp),
+                               vehicle, _environment(args.environment), args.min_phase_margin)
     prefix = args.out or logs_dir() / "params" / vehicle.name
     _writable_folder(prefix.parent)
     params_file = prefix.with_suffix(".params")
@@ -555,6 +575,10 @@ def _add_parameter_source(p: argparse.ArgumentParser) -> None:
                    "(PX4 stores them; e.g. the degraded set's MPC_XY_VEL_P_ACC 0.9)")
     p.add_argument("--mapping", default="matched",
                    help="gains to PX4: matched (default), structure-aware, one-to-one")
+    p.add_argument("--min-phase-margin", type=_fraction, default=45.0, metavar="DEG",
+                   help="lower each mapped attitude P until its attitude loop has this phase "
+                   "margin on the vehicle profile (default 45; 0: off); a parameter set "
+                   "below 30 deg is flown only with a warning")
 
 
 def _add_connect(p: argparse.ArgumentParser) -> None:
@@ -708,7 +732,8 @@ def _parameter_source(args: argparse.Namespace, vehicle):
         if not path.is_file():
             raise RcacError(f"--params {args.params}: not baseline, degraded or a file")
         return file_parameters(path)
-    return gains_parameters(_gains_path(args.gains), vehicle, args.clamp, args.mapping)
+    return gains_parameters(_gains_path(args.gains), vehicle, args.clamp, args.mapping,
+                            min_phase_margin_deg=args.min_phase_margin)
 
 
 def _run_async(coro):

@@ -93,6 +93,7 @@ class Px4Mapping:
     mapping: Mapping
     xy_policy: str
     notes: list[str] = field(default_factory=list)
+    margin_limited: tuple[str, ...] = ()
 
     def report(self) -> list[str]:
         """Human-readable lines: clamps (with their compensation), the x/y difference
@@ -256,6 +257,30 @@ def gains_to_px4(gains, vehicle: VehicleProfile, mapping: Mapping = Mapping.MATC
     notes.append(f"yaw: PX4 runs MC_YAW_P / MC_YAW_WEIGHT on a de-weighted error; the "
                  f"effective small-angle yaw gain is MC_YAW_P = {values['MC_YAW_P']:.4g}")
     return Px4Mapping(values, raw, clamped, discarded, mapping, xy_policy, changes + notes)
+
+
+DEFAULT_PHASE_MARGIN_DEG = 45.0
+
+
+def with_phase_margin(mapped: Px4Mapping, vehicle: VehicleProfile, environment=None,
+                      min_phase_margin_deg: float = DEFAULT_PHASE_MARGIN_DEG) -> Px4Mapping:
+    """The mapping with each attitude P lowered where its attitude loop would have less than
+    ``min_phase_margin_deg`` of phase margin on ``vehicle`` in ``environment`` (default: the
+    target's default), as :func:`rcac_companion.loop_margins.enforce_phase_margin` does; 0
+    turns the check off. Every change is a MARGIN line of the report."""
+    import dataclasses
+
+    from rcac_companion.loop_margins import enforce_phase_margin
+    from sim.environment import TargetEnvironment
+
+    if not min_phase_margin_deg > 0.0:
+        return mapped
+    values, notes = enforce_phase_margin(mapped.values, vehicle,
+                                         environment or TargetEnvironment(),
+                                         min_phase_margin_deg)
+    changed = tuple(n for n in values if values[n] != mapped.values[n])
+    return dataclasses.replace(mapped, values=values, notes=notes + mapped.notes,
+                               margin_limited=changed)
 
 
 def px4_to_gains(values: dict[str, float], vehicle: VehicleProfile,

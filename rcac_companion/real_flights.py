@@ -64,6 +64,61 @@ class RealFlight:
     setpoint: np.ndarray
     yaw_setpoint: float
     real: dict[str, float | None] = field(default_factory=dict)
+    estimator_error: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def recorded_estimator_error(path: Path, log) -> tuple[np.ndarray, np.ndarray] | None:
+    """The flight's own estimator error, when the log has the simulator's ground truth
+    (vehicle_local_position_groundtruth, as PX4 SITL logs it): ``(t_s (m,), error (m, 6))``,
+    estimate minus truth (position, velocity; NED) on the log's time, the constant offset
+    between the two local origins removed (the mean over the airborne part). None without
+    ground truth."""
+    ulog = _open_raw(path)
+    if ulog is None:
+        return None
+    try:
+        truth = ulog.get_dataset("vehicle_local_position_groundtruth").data
+        est = ulog.get_dataset("vehicle_local_position").data
+    except (IndexError, KeyError, ValueError):
+        return None
+    te = (np.asarray(est["timestamp"], dtype=np.int64) - ulog.start_timestamp) / 1e6
+    tt = (np.asarray(truth["timestamp"], dtype=np.int64) - ulog.start_timestamp) / 1e6
+    cols = ("x", "y", "z", "vx", "vy", "vz")
+    err = np.column_stack([np.asarray(est[c], dtype=float) - np.interp(te, tt, truth[c])
+                           for c in cols])
+    airborne = np.zeros(te.size, dtype=bool)
+    for a, b in log.airborne_intervals:
+        airborne |= (te >= a) & (te <= b)
+    if airborne.sum() < 10:
+        return None
+    err[:, :3] -= np.nanmean(err[airborne, :3], axis=0)
+    ok = np.all(np.isfinite(err), axis=1)
+    return te[ok], err[ok]
+
+
+def _open_raw(path: Path):
+    """The log's topics (pyulog's ULog, or an .npz extract read like one); None if the
+    file is neither."""
+    from rcac_companion.records.ulog_extract import UlogExtract
+
+    if path.suffix == ".npz":
+        return UlogExtract(path)
+    import gzip
+    import tempfile
+
+    from pyulog import ULog
+
+    topics = ["vehicle_local_position", "vehicle_local_position_groundtruth"]
+    try:
+        if path.name.endswith(".gz"):
+            with tempfile.NamedTemporaryFile(suffix=".ulg") as tmp:
+                with gzip.open(path, "rb") as src:
+                    tmp.write(src.read())
+                tmp.flush()
+                return ULog(tmp.name, message_name_filter_list=topics)
+        return ULog(str(path), message_name_filter_list=topics)
+    except Exception:  # noqa: BLE001 - the flight itself was read; no truth, no replay
+        return None
 
 
 def _mission_start(log) -> tuple[float, float]:
@@ -146,12 +201,17 @@ def load_real_flight(path: Path, settle_s: float = 10.0, score_s: float = 50.0) 
                       mission_start_s=start, window=window, parameters=flown,
                       setpoint_t=log.t[keep], setpoint=log.position_setpoint[keep],
                       yaw_setpoint=float(np.nanmedian(yaw_sp)) if yaw_sp.size else 0.0,
-                      real=real)
+                      real=real, estimator_error=recorded_estimator_error(path, log))
 
 
-def predict(flight: RealFlight, vehicle, environment, seeds: int = 3) -> dict:
+def predict(flight: RealFlight, vehicle, environment, seeds: int = 3,
+            estimator: str = "drawn") -> dict:
     """The target model's figures for ``flight`` (mean over seeds 0..seeds-1); keys as
-    ``flight.real``, plus ``"unstable"`` (messages) when a seed was unstable."""
+    ``flight.real``, plus ``"unstable"`` (messages) when a seed was unstable.
+
+    ``estimator``: ``"drawn"``, the environment's estimator error, a new draw per seed (a
+    prediction); ``"recorded"``, the flight's own estimator error where its log has the
+    simulator's truth (a hindcast: what the model does with the error the flight had)."""
     from rcac_companion.missions import sampled_mission
     from rcac_companion.transfer import (
         ControllerKind,
@@ -170,9 +230,16 @@ def predict(flight: RealFlight, vehicle, environment, seeds: int = 3) -> dict:
                               start_ned_m=tuple(float(v) for v in flight.setpoint[0]))
     params = px4_defaults(vehicle.px4_airframe) | flight.parameters
     ctrl = TargetController(flight.label, ControllerKind.PX4, params)
+    replay = None
+    if estimator == "recorded":
+        if flight.estimator_error is None:
+            raise RcacError(f"{flight.path}: no ground truth in the log: its estimator error "
+                            "cannot be replayed (use the drawn one)")
+        t_err, err = flight.estimator_error
+        replay = (t_err - t0, err)
     rows, unstable = [], []
     for seed in range(seeds):
-        run = fly_target(scenario, ctrl, seed)
+        run = fly_target(scenario, ctrl, seed, estimate_error=replay)
         if not run.stable:
             unstable.append(f"seed {seed}: {run.message}")
             continue
@@ -188,14 +255,15 @@ def predict(flight: RealFlight, vehicle, environment, seeds: int = 3) -> dict:
     return out
 
 
-def compare_flights(paths, vehicle, environment, seeds: int = 3, progress=None) -> dict:
+def compare_flights(paths, vehicle, environment, seeds: int = 3, progress=None,
+                    estimator: str = "drawn") -> dict:
     """``{"flights": [{"file", "label", "real", "predicted", "ratio"}], "ratios_to_baseline":
     {...}}`` for the real flights at ``paths``; ratios to the mean of the flights whose label
     starts with ``baseline`` when there are any."""
     flights = []
     for i, p in enumerate(paths):
         f = load_real_flight(Path(p))
-        pred = predict(f, vehicle, environment, seeds)
+        pred = predict(f, vehicle, environment, seeds, estimator)
         ratio = {a: (pred[a] / f.real[a] if pred.get(a) and f.real.get(a) else None)
                  for a in (*AXES, *ATTITUDE)}
         flights.append({"file": str(p), "label": f.label, "real": f.real, "predicted": pred,
@@ -204,7 +272,7 @@ def compare_flights(paths, vehicle, environment, seeds: int = 3, progress=None) 
         if progress is not None:
             progress((i + 1) / len(paths))
     return {"flights": flights, "ratios_to_baseline": _ratios_to_baseline(flights),
-            "vehicle": vehicle.name, "seeds": seeds}
+            "vehicle": vehicle.name, "seeds": seeds, "estimator": estimator}
 
 
 def _group(label: str) -> str:

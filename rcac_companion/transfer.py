@@ -12,7 +12,7 @@ Each physics step (RK4, held inputs) the true state enters a delay line; at ever
 tick the controller gets the delayed state plus seeded noise, the gyro low-passed. A run
 that produces non-finite numbers, strays more than 20 m from the reference or tilts past
 89 deg is stopped and reported unstable, never as a crash; so is one whose tracking error
-keeps growing (RMS of the last quarter of the scored window above 1.5x that of its second
+keeps growing (RMS of the last quarter of the scored window above 2x that of its second
 quarter and above 2 cm).
 """
 
@@ -31,7 +31,15 @@ from rcac_companion.missions import Mission, reference
 from sim.environment import TargetEnvironment
 from sim.px4_autopilot import S_SIZE, parameter_vector, px4_update
 from sim.rotations import quat_to_rotation, rotation_to_euler321
-from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, biquad, perturb_quaternion
+from sim.sensors import (
+    N_ATT,
+    N_GYRO,
+    N_POS,
+    N_VEL,
+    EstimatorError,
+    biquad,
+    perturb_quaternion,
+)
 from sim.target_plant import (
     hover_state,
     plant_parameters,
@@ -255,14 +263,14 @@ def controller_arrays(controller: TargetController, feedforward: bool):
     return parameter_vector({}), gains, options.as_array()
 
 
-GROWTH_RATIO = 1.5
+GROWTH_RATIO = 2.0  # an estimator error of real PX4 (px4-gps) moves 1.5x between quarters
 GROWTH_FLOOR_M = 0.02
 
 
 def _growing_error(t: np.ndarray, err: np.ndarray, settle_s: float) -> str:
-    """A flight whose tracking error keeps growing is unstable even inside the bounds: the
-    RMS error over the last quarter of the scored window may not exceed 1.5x that of its
-    second quarter (and 2 cm). Returns the reason, or ''."""
+    """A flight whose tracking error (estimate minus reference) keeps growing is unstable
+    even inside the bounds: the RMS error over the last quarter of the scored window may not
+    exceed 2x that of its second quarter (and 2 cm). Returns the reason, or ''."""
     sel = t >= settle_s
     if sel.sum() < 8:
         return ""
@@ -276,14 +284,28 @@ def _growing_error(t: np.ndarray, err: np.ndarray, settle_s: float) -> str:
     return ""
 
 
-def fly_target(scenario: TargetScenario, controller: TargetController, seed: int) -> TargetRun:
-    """Fly ``controller`` on ``scenario`` with the noise and wind of ``seed``."""
+def fly_target(scenario: TargetScenario, controller: TargetController, seed: int,
+               estimate_error=None) -> TargetRun:
+    """Fly ``controller`` on ``scenario`` with the noise and wind of ``seed``.
+
+    ``estimate_error``: ``(t_s (m,), error (m, 6))``, an estimator error recorded on a real
+    flight (position x, y, z [m] and velocity [m/s], NED, on the scenario's time), added to
+    what the controller sees instead of the environment's drawn one (white noise stays)."""
     env, vehicle = scenario.environment, scenario.vehicle
     plant, rotor_xy, rotor_dir = plant_parameters(vehicle)
     h = 1.0 / env.physics_hz
     nsteps = int(round(scenario.duration_s * env.physics_hz))
     rng = np.random.default_rng(seed)
-    noise = env.sensors.noise_table(nsteps // env.rate_every + 2, rng, env.rate_loop_hz)
+    ticks = nsteps // env.rate_every + 2
+    if estimate_error is None:
+        noise = env.sensors.noise_table(ticks, rng, env.rate_loop_hz)
+    else:
+        white = dataclasses.replace(env.sensors, estimator=EstimatorError())
+        noise = white.noise_table(ticks, rng, env.rate_loop_hz)
+        t_err, err = estimate_error
+        tick_t = np.arange(ticks) / env.rate_loop_hz
+        for j in range(6):
+            noise[:, N_POS + j] += np.interp(tick_t, t_err, err[:, j])
     wind = wind_series(env.wind, nsteps, h, rng)
     gyro_coef = env.sensors.gyro_filter(env.rate_loop_hz)
     mixer = vehicle.rotors.normalized_mixer()
@@ -308,8 +330,11 @@ def fly_target(scenario: TargetScenario, controller: TargetController, seed: int
     }[status]
     if status != STATUS_OK:
         message = f"unstable at t = {steps * h:.2f} s: {message}"
-    elif growing := _growing_error(rec[:, R_T], rec[:, R_POS:R_POS + 3] - rec[:, R_REF:R_REF + 3],
+    elif growing := _growing_error(rec[:, R_T],
+                                   rec[:, R_EST:R_EST + 3] - rec[:, R_REF:R_REF + 3],
                                    scenario.settle_s):
+        # on the estimate, what the controller holds to the reference: an estimator error
+        # that happens to grow moves the truth, not the controller's error
         status, message = STATUS_ASTRAY, growing
     return TargetRun(
         label=controller.label, seed=seed, t=rec[:, R_T], position=rec[:, R_POS:R_POS + 3],

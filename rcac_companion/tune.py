@@ -267,14 +267,14 @@ class _Failed(Exception):
 
 def _transfer_score(gains: np.ndarray, mission_name: str) -> float:
     from rcac_companion.missions import load_mission
-    from rcac_companion.px4_mapping import gains_to_px4
+    from rcac_companion.px4_mapping import gains_to_px4, with_phase_margin
     from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
     from rcac_companion.validate import baseline_parameters
     from sim.vehicles import X500
 
     sc = TargetScenario(load_mission("helix"), X500, duration_s=60.0)
     try:
-        mapped = gains_to_px4(gains, X500, clamp=True)
+        mapped = with_phase_margin(gains_to_px4(gains, X500, clamp=True), X500, sc.environment)
     except RcacError as exc:
         raise _Failed(f"{mission_name}: no PX4 mapping: {exc}") from None
     run = fly_target(sc, TargetController("learned_px4", ControllerKind.PX4,

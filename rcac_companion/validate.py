@@ -19,7 +19,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcac_companion.gains import GainSet
-from rcac_companion.px4_mapping import Mapping, Px4Mapping, gains_to_px4
+from rcac_companion.px4_mapping import (
+    DEFAULT_PHASE_MARGIN_DEG,
+    Mapping,
+    Px4Mapping,
+    gains_to_px4,
+    with_phase_margin,
+)
 from rcac_companion.transfer import (
     ControllerKind,
     TargetController,
@@ -101,13 +107,17 @@ def degraded_parameters(scenario: TargetScenario, factor: float = 0.5) -> dict[s
 
 
 def build_controllers(scenario: TargetScenario, gains: GainSet,
-                      mapping: Mapping = Mapping.MATCHED) -> tuple[dict, Px4Mapping]:
-    """The four controllers of the comparison, and the mapping used for learned_px4."""
+                      mapping: Mapping = Mapping.MATCHED,
+                      min_phase_margin_deg: float = DEFAULT_PHASE_MARGIN_DEG
+                      ) -> tuple[dict, Px4Mapping]:
+    """The four controllers of the comparison, and the mapping used for learned_px4 (with
+    the attitude loops' phase margin enforced on the scenario's vehicle and environment)."""
     from rcac_companion.errors import GainsFileError
     from rcac_companion.hyperparameters import HyperparameterError, controller_options
 
     base = baseline_parameters(scenario)
-    mapped = gains_to_px4(gains.values, scenario.vehicle, mapping, clamp=True)
+    mapped = with_phase_margin(gains_to_px4(gains.values, scenario.vehicle, mapping, clamp=True),
+                               scenario.vehicle, scenario.environment, min_phase_margin_deg)
     hp = gains.provenance.get("hyperparameters", {}) if gains.provenance else {}
     ctrl = hp.get("controller", {}) if isinstance(hp, dict) else {}
     try:  # fly the law the gains were learned with, every option included
@@ -125,12 +135,13 @@ def build_controllers(scenario: TargetScenario, gains: GainSet,
 
 
 def compare(scenario: TargetScenario, gains: GainSet, seeds: int = 5,
-            mapping: Mapping = Mapping.MATCHED, progress=None, fly=fly_target) -> Comparison:
+            mapping: Mapping = Mapping.MATCHED, progress=None, fly=fly_target,
+            min_phase_margin_deg: float = DEFAULT_PHASE_MARGIN_DEG) -> Comparison:
     """Fly the four controllers on ``scenario`` for seeds 0..seeds-1.
 
     ``fly`` is the target: :func:`~rcac_companion.transfer.fly_target` (our plant) or
     :func:`~rcac_companion.rotorpy_target.fly_rotorpy`."""
-    controllers, mapped = build_controllers(scenario, gains, mapping)
+    controllers, mapped = build_controllers(scenario, gains, mapping, min_phase_margin_deg)
     seed_list = tuple(range(seeds))
     runs: dict[str, list[TargetRun]] = {label: [] for label in controllers}
     total, done = len(controllers) * len(seed_list), 0

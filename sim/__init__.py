@@ -6,3 +6,7 @@ vectors into world NED. SI units throughout.
 
 ``sim`` never imports ``rcac_companion``.
 """
+
+# The vehicle profiles first: sim.vehicles reads its built-in profiles through
+# sim.vehicle_files, which needs sim.vehicles' classes; this order serves either import.
+import sim.vehicles  # noqa: E402, F401

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from sim.sensors import SensorProfile
+from sim.sensors import AxisEstimatorError, EstimatorError, SensorProfile
 from sim.wind import WindProfile
 
 
@@ -65,5 +65,35 @@ class TargetEnvironment:
         return round(self.sensors.delay_s * self.physics_hz)
 
 
-ENVIRONMENTS: dict[str, TargetEnvironment] = {"default": TargetEnvironment()}
-"""Named environments (``--environment NAME``)."""
+PX4_GPS_ESTIMATOR = EstimatorError(
+    axes=(
+        AxisEstimatorError(velocity=(0.151, 2.37), velocity_fast=(0.043, 1.40),
+                           position_lag_s=1.60, position_gain=0.53,
+                           position_residual=(0.035, 0.71)),
+        AxisEstimatorError(velocity=(0.321, 1.86), velocity_fast=(0.062, 0.69),
+                           position_lag_s=1.52, position_gain=0.51,
+                           position_residual=(0.037, 0.60)),
+        AxisEstimatorError(velocity=(0.184, 3.71), velocity_fast=(0.091, 2.20),
+                           position_lag_s=20.4, position_gain=0.61,
+                           position_residual=(0.467, 5.63)),
+    ),
+    source="PX4 v1.15.2 SITL (SIH quadrotor, simulated GPS): vehicle_local_position minus "
+    "SIH's ground truth at 125 Hz, all eight flights of ../shared/data/px4-sitl/flights "
+    "(about 11 min airborne; two independent noise realizations: sigma uncertain by about "
+    "30 %), fitted per axis to the model's structure function (docs/prediction.md)")
+"""PX4's EKF fusing a (simulated) GPS, as measured on real PX4 SITL: errors of 0.09-0.23 m
+horizontally and 0.6-1.1 m vertically, correlated over seconds, velocity errors of 0.11-0.34
+m/s. North and east differ because SIH's accelerometer noise does (0.5 and 1.7 m/s^2)."""
+
+ENVIRONMENTS: dict[str, TargetEnvironment] = {
+    "default": TargetEnvironment(),
+    "px4-gps": TargetEnvironment(
+        sensors=SensorProfile(estimator=PX4_GPS_ESTIMATOR, gyro_cutoff_hz=40.0, delay_s=0.005),
+        command_delay_s=0.006),
+}
+"""Named environments (``--environment NAME``): ``default``, the estimate as a measurement
+with white noise (a motion-capture-like estimate); ``px4-gps``, PX4's EKF with GPS as
+measured on real PX4 SITL (its estimator error, PX4's default 40 Hz gyro filter, 5 ms of
+feedback delay, which with that filter puts the rates 10-11 ms and the attitude 5 ms behind
+the truth, as measured: 10-12 ms and 6-16 ms; 6 ms command delivery, half the 13 ms round
+trip seen on the recorded link)."""

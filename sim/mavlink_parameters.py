@@ -64,18 +64,24 @@ class ParameterTable:
 
     Args:
         overrides: airframe values over the PX4 defaults (name -> value).
+        extra: parameters outside the PX4 table, name -> (value, "REAL32" | "INT32"): the
+            airframe's control allocation (CA_*), which the vehicle reports but the
+            simulated cascade takes from the profile.
     """
 
-    def __init__(self, overrides: dict[str, float] | None = None) -> None:
+    def __init__(self, overrides: dict[str, float] | None = None,
+                 extra: dict[str, tuple[float, str]] | None = None) -> None:
         values = {name: p.default for name, p in PX4_PARAMETERS.items()}
+        kinds = {name: p.mav_type for name, p in PX4_PARAMETERS.items()}
         for name, value in (overrides or {}).items():
             if name not in values:
                 raise ValueError(f"unknown PX4 parameter {name!r}")
             values[name] = value
+        for name, (value, kind) in (extra or {}).items():
+            values[name], kinds[name] = value, kind
         self.names = sorted(values, key=lambda n: n.encode("ascii"))
         self.index = {n: i for i, n in enumerate(self.names)}
-        self.types = {n: INT32 if PX4_PARAMETERS[n].mav_type == "INT32" else REAL32
-                      for n in self.names}
+        self.types = {n: INT32 if kinds[n] == "INT32" else REAL32 for n in self.names}
         self.values: dict[str, float | int] = {n: self._store(n, values[n]) for n in self.names}
 
     def _store(self, name: str, value: float) -> float | int:

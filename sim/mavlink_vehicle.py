@@ -200,7 +200,7 @@ class SimulatedVehicle:
     def __init__(self, config: SimVehicleConfig) -> None:
         self.config = config
         v = config.vehicle
-        self.table = ParameterTable(px4_defaults(v.px4_airframe))
+        self.table = ParameterTable(px4_defaults(v.px4_airframe), allocation_parameters(v))
         self.params = ParameterServer(self.table, config.refuse_parameters,
                                       on_change=self._parameter_changed)
         self.model = VehicleModel(v, config.environment, config.seed, config.start_ned_m,
@@ -548,6 +548,18 @@ class SimulatedVehicle:
                 self.links[name].send(mavlink.MAVLink_statustext_message(
                     severity, body, self._statustext_id, 0))
         self._texts.clear()
+
+
+def allocation_parameters(vehicle: VehicleProfile) -> dict[str, tuple[float, str]]:
+    """The CA_* parameters of the vehicle's control allocation, as PX4 reports them (the
+    profile's allocation, or its physical geometry and moment ratio if it gives none)."""
+    from sim.vehicles import Allocation
+
+    r = vehicle.rotors
+    alloc = r.allocation or Allocation(tuple(r.positions_m),
+                                       tuple(d * r.moment_ratio_m for d in r.directions))
+    return {n: (v, "INT32" if n == "CA_ROTOR_COUNT" else "REAL32")
+            for n, v in alloc.px4_parameters().items()}
 
 
 def run_vehicle(config: SimVehicleConfig, announce=print) -> None:

@@ -3,9 +3,10 @@
 Every measurement is the true state ``delay_s`` ago plus noise drawn from a seeded
 generator: white Gaussian noise on position and velocity (NED), attitude (a small random
 rotation, body axes) and body rates; on position and velocity optionally also an
-**estimator error** (:class:`EstimatorError`): what an EKF fusing GPS gets wrong, slowly, as
-first-order Gauss-Markov processes (coloured noise of a given standard deviation and
-correlation time, per horizontal and vertical axis). The gyro then passes a second-order
+**estimator error** (:class:`EstimatorError`): what an EKF fusing GPS gets wrong, slowly: a
+smooth velocity error (second- plus first-order Gauss-Markov) and a position error that
+follows it through a lag, plus a smooth residual, per NED axis (calibrated on real PX4's
+estimate-minus-truth: :data:`sim.environment.ENVIRONMENTS`). The gyro then passes a second-order
 Butterworth low-pass (``scipy.signal.butter``) run at the rate-loop rate, as PX4's
 IMU_GYRO_CUTOFF does.
 
@@ -30,45 +31,60 @@ N_SIZE = 12
 
 
 @dataclass(frozen=True)
-class EstimatorError:
-    """Slow errors of the position and velocity estimate (first-order Gauss-Markov, per
-    axis; horizontal x and y alike, vertical z its own).
+class AxisEstimatorError:
+    """The estimate's error on one NED axis: velocity error, and a position error that
+    follows it.
 
-    Attributes:
-        position_sigma_m: (horizontal, vertical) standard deviation [m].
-        position_tau_s: (horizontal, vertical) correlation time [s].
-        velocity_sigma_m_s: (horizontal, vertical) standard deviation [m/s].
-        velocity_tau_s: (horizontal, vertical) correlation time [s].
-        source: where the numbers come from.
+    velocity error ``e_v = SOGM(velocity) + GM1(velocity_fast)``; position error
+    ``T de_p/dt = -e_p + g T e_v`` plus an independent ``SOGM(position_residual)``, with
+    ``T = position_lag_s`` and ``g = position_gain``. SOGM(sigma, tau): white noise through
+    two equal first-order lags of time constant tau, scaled to standard deviation sigma
+    (autocorrelation ``sigma^2 (1 + |l|/tau) exp(-|l|/tau)``: smooth, as an EKF's error is);
+    GM1(sigma, tau): one lag (see the module docstring). Each pair is (sigma, tau) in SI
+    units (m/s or m, and s).
     """
 
-    position_sigma_m: tuple[float, float] = (0.0, 0.0)
-    position_tau_s: tuple[float, float] = (1.0, 1.0)
-    velocity_sigma_m_s: tuple[float, float] = (0.0, 0.0)
-    velocity_tau_s: tuple[float, float] = (1.0, 1.0)
-    source: str = ""
+    velocity: tuple[float, float] = (0.0, 1.0)
+    velocity_fast: tuple[float, float] = (0.0, 1.0)
+    position_lag_s: float = 1.0
+    position_gain: float = 0.0
+    position_residual: tuple[float, float] = (0.0, 1.0)
 
     def __post_init__(self) -> None:
-        for name in ("position_sigma_m", "velocity_sigma_m_s"):
-            v = getattr(self, name)
-            if len(v) != 2 or not all(math.isfinite(x) and x >= 0.0 for x in v):
-                raise ValueError(f"estimator error: {name} needs two values >= 0, got {v}")
-        for name in ("position_tau_s", "velocity_tau_s"):
-            v = getattr(self, name)
-            if len(v) != 2 or not all(math.isfinite(x) and x > 0.0 for x in v):
-                raise ValueError(f"estimator error: {name} needs two values > 0, got {v}")
+        for name in ("velocity", "velocity_fast", "position_residual"):
+            sigma, tau = getattr(self, name)
+            if not (math.isfinite(sigma) and sigma >= 0.0 and math.isfinite(tau) and tau > 0.0):
+                raise ValueError(f"estimator error: {name} needs (sigma >= 0, tau > 0), got "
+                                 f"{getattr(self, name)}")
+        if not (self.position_lag_s > 0.0 and math.isfinite(self.position_gain)):
+            raise ValueError("estimator error: position_lag_s must be positive and "
+                             "position_gain finite")
 
     @property
     def active(self) -> bool:
-        return any(self.position_sigma_m) or any(self.velocity_sigma_m_s)
+        return bool(self.velocity[0] or self.velocity_fast[0] or self.position_residual[0])
 
-    def columns(self) -> tuple[np.ndarray, np.ndarray]:
-        """(sigma, tau) per noise-table column N_POS..N_VEL+2 (x, y, z; vx, vy, vz)."""
-        ph, pv = self.position_sigma_m
-        vh, vv = self.velocity_sigma_m_s
-        th, tv = self.position_tau_s
-        uh, uv = self.velocity_tau_s
-        return (np.array([ph, ph, pv, vh, vh, vv]), np.array([th, th, tv, uh, uh, uv]))
+
+@dataclass(frozen=True)
+class EstimatorError:
+    """Slow errors of the position and velocity estimate, per NED axis (none by default).
+
+    Attributes:
+        axes: the model of x (north), y (east), z (down).
+        source: where the numbers come from.
+    """
+
+    axes: tuple[AxisEstimatorError, AxisEstimatorError, AxisEstimatorError] = (
+        AxisEstimatorError(), AxisEstimatorError(), AxisEstimatorError())
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if len(self.axes) != 3:
+            raise ValueError("estimator error: one model per axis x, y, z")
+
+    @property
+    def active(self) -> bool:
+        return any(a.active for a in self.axes)
 
 
 @dataclass(frozen=True)
@@ -118,34 +134,80 @@ class SensorProfile:
 
 class SensorNoise:
     """The noise of :meth:`SensorProfile.noise_table` drawn block by block for a flight of
-    unknown length: the estimator error's state carries over between blocks. The white part
-    is drawn first in each block, so without an estimator error the draws are those of a
-    single table."""
+    unknown length: the estimator error's filters keep their state between blocks (and start
+    stationary, after a burn-in of ten of their slowest time constants). The white part is
+    drawn first in each block, so without an estimator error the draws are those of a single
+    table."""
 
     def __init__(self, profile: SensorProfile, rate_hz: float, rng: np.random.Generator):
-        self.profile, self.rng = profile, rng
+        self.profile, self.rng, self.dt = profile, rng, 1.0 / rate_hz
         self.sigma = np.repeat([profile.position_noise_m, profile.velocity_noise_m_s,
                                 profile.attitude_noise_rad, profile.gyro_noise_rad_s], 3)
         est = profile.estimator
-        self.gm = None
-        if est.active:
-            sig, tau = est.columns()
-            self.gm_sigma = sig
-            self.a = np.exp(-1.0 / (rate_hz * tau))
-            self.gm = sig * rng.standard_normal(6)  # stationary start
+        self.axes = [_AxisErrorFilter(a, self.dt) for a in est.axes] if est.active else None
+        if self.axes is not None:
+            slowest = max(max(a.velocity[1], a.velocity_fast[1], a.position_lag_s,
+                              a.position_residual[1]) for a in est.axes)
+            self._draw(int(10.0 * slowest / self.dt) + 10)  # burn-in: start stationary
+
+    def _draw(self, ticks: int) -> np.ndarray:
+        """(ticks, 6) position and velocity errors (x, y, z; vx, vy, vz)."""
+        out = np.zeros((ticks, 6))
+        for i, f in enumerate(self.axes):
+            out[:, i], out[:, 3 + i] = f.next(self.rng, ticks)
+        return out
 
     def next(self, ticks: int) -> np.ndarray:
         table = self.rng.standard_normal((ticks, N_SIZE)) * self.sigma
-        if self.gm is not None:
-            e = self.rng.standard_normal((ticks, 6)) * (self.gm_sigma
-                                                         * np.sqrt(1.0 - self.a ** 2))
-            out = np.empty((ticks, 6))
-            for j in range(6):  # g[k] = a g[k-1] + e[k], one recursion per column
-                out[:, j], zf = scipy.signal.lfilter([1.0], [1.0, -self.a[j]], e[:, j],
-                                                     zi=[self.a[j] * self.gm[j]])
-            self.gm = out[-1].copy()
-            table[:, N_POS:N_VEL + 3] += out
+        if self.axes is not None:
+            table[:, N_POS:N_VEL + 3] += self._draw(ticks)
         return table
+
+
+class _AxisErrorFilter:
+    """The filters of one :class:`AxisEstimatorError`, with their state."""
+
+    def __init__(self, model: AxisEstimatorError, dt: float) -> None:
+        self.m = model
+        self.sogm_v = _Sogm(*model.velocity, dt)
+        self.sogm_p = _Sogm(*model.position_residual, dt)
+        sigma, tau = model.velocity_fast
+        self.a_fast = math.exp(-dt / tau)
+        self.b_fast = sigma * math.sqrt(1.0 - self.a_fast ** 2)
+        self.z_fast = np.zeros(1)
+        self.a_lag = math.exp(-dt / model.position_lag_s)
+        self.b_lag = model.position_gain * model.position_lag_s * (1.0 - self.a_lag)
+        self.z_lag = np.zeros(1)
+
+    def next(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        ev = self.sogm_v.next(rng, n)
+        if self.b_fast:
+            fast, self.z_fast = scipy.signal.lfilter([self.b_fast], [1.0, -self.a_fast],
+                                                     rng.standard_normal(n), zi=self.z_fast)
+            ev = ev + fast
+        ep, self.z_lag = scipy.signal.lfilter([self.b_lag], [1.0, -self.a_lag], ev,
+                                              zi=self.z_lag)
+        return ep + self.sogm_p.next(rng, n), ev
+
+
+class _Sogm:
+    """A second-order Gauss-Markov process of standard deviation sigma: unit white noise
+    through ``(1 - a)^2 / (1 - a z^-1)^2`` (a = exp(-dt / tau)), whose stationary variance
+    is ``(1 - a)^4 (1 + a^2) / (1 - a^2)^3``, scaled to sigma."""
+
+    def __init__(self, sigma: float, tau: float, dt: float) -> None:
+        a = math.exp(-dt / tau)
+        var = (1.0 - a) ** 4 * (1.0 + a * a) / (1.0 - a * a) ** 3
+        self.sigma = sigma
+        self.b = [sigma * (1.0 - a) ** 2 / math.sqrt(var)]
+        self.den = [1.0, -2.0 * a, a * a]
+        self.z = np.zeros(2)
+
+    def next(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        if not self.sigma:
+            return np.zeros(n)
+        y, self.z = scipy.signal.lfilter(self.b, self.den, rng.standard_normal(n), zi=self.z)
+        return y
 
 
 @njit(cache=True, inline="always")

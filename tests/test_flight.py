@@ -15,7 +15,7 @@ import pytest
 from conftest import learning_run
 from rcac_companion.cli import main
 from rcac_companion.gains import GainSet, save_gains
-from rcac_companion.px4_mapping import Mapping, gains_to_px4
+from rcac_companion.px4_mapping import Mapping, gains_to_px4, with_phase_margin
 from sim.px4_commander import Mode
 from sim.px4_parameters import GAIN_PARAMETERS, px4_defaults
 from sim.vehicles import X500
@@ -78,8 +78,9 @@ def test_learn_then_fly_helix_lands_verified_and_as_validate_predicts(gains_file
         assert doc["result"] == "completed" and doc["landed"] and doc["disarmed"]
         assert wait_until(lambda: not v.commander.s.armed and v.commander.s.landed, 5)
         # every uploaded parameter is on the vehicle, as the mapping made it (float32)
-        mapped = gains_to_px4(GainSet(learning_run("helix").gains).values, X500,
-                              Mapping.MATCHED, clamp=True).values
+        mapped = with_phase_margin(gains_to_px4(GainSet(learning_run("helix").gains).values,
+                                                X500, Mapping.MATCHED, clamp=True), X500).values
+        assert mapped["MC_ROLL_P"] < 12.0  # the phase-margin step, as validate maps
         for name, value in mapped.items():
             assert doc["uploaded"][name] == pytest.approx(value, rel=1e-6)
             assert v.table[name] == pytest.approx(value, rel=1e-6)
@@ -325,3 +326,23 @@ def test_params_diff_upload_restore_round_trip(tmp_path, capsys, logs_tmp):
         values, types = read_qgc_params_typed(every)
         assert len(values) == len(v.table) and types["SYS_AUTOSTART"] == "INT32"
         assert values["SYS_AUTOSTART"] == 4001 and values["MPC_XY_P"] == pytest.approx(0.95)
+
+
+def test_fly_checks_the_vehicles_allocation_against_the_profile(capsys, logs_tmp):
+    """The vehicle (an x500) reports its CA_* and MPC_THR_HOVER; a profile that mixes
+    differently (the paper's asymmetric frame) or hovers elsewhere (SIH: 0.49 vs 0.6) is said
+    before anything changes."""
+    with running_vehicle(speed_factor=SPEED, boot_s=0.0) as v:
+        assert main(["fly", "helix", "--params", "baseline", "--vehicle", "paper",
+                     "--connect", api_url(v), "--dry-run", "--json"]) == 0
+        err = capsys.readouterr().err
+        assert "WARNING the vehicle's control allocation" in err
+        assert main(["fly", "helix", "--params", "baseline", "--vehicle", "sih-quadx",
+                     "--connect", api_url(v), "--dry-run", "--json"]) == 0
+        err = capsys.readouterr().err
+        assert "MPC_THR_HOVER is 0.6 on the vehicle" in err
+        assert "control allocation" not in err  # both square X: the same mixer
+        assert main(["fly", "helix", "--params", "baseline", "--vehicle", "x500",
+                     "--connect", api_url(v), "--dry-run", "--json"]) == 0
+        assert "WARNING" not in capsys.readouterr().err
+        assert v.stats["param_sets"] == 0

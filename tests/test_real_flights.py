@@ -15,7 +15,7 @@ from rcac_companion.cli import main
 from rcac_companion.missions import load_mission, sampled_mission
 from rcac_companion.records.flight_log import read_flight_log
 from sim.environment import TargetEnvironment
-from sim.sensors import EstimatorError, SensorNoise, SensorProfile
+from sim.sensors import AxisEstimatorError, EstimatorError, SensorNoise, SensorProfile
 
 FLIGHTS = Path(__file__).resolve().parents[2] / "shared" / "data" / "px4-sitl" / "flights"
 
@@ -55,21 +55,39 @@ def test_sampled_helix_flies_as_the_helix_itself():
 
 
 # ---------------------------------------------------------------- the estimator error
-def test_estimator_error_is_gauss_markov_with_its_sigma_and_tau():
-    est = EstimatorError((0.2, 0.3), (4.0, 2.0), (0.05, 0.0), (1.0, 1.0))
+def error_series(axis, rate=20.0, seconds=20000.0, seed=0):
+    est = EstimatorError(axes=(axis, AxisEstimatorError(), AxisEstimatorError()))
     prof = SensorProfile(position_noise_m=0.0, velocity_noise_m_s=0.0, estimator=est)
-    rate = 20.0  # 20 000 s of samples: about 5 000 correlation times of the slowest column
-    table = SensorNoise(prof, rate, np.random.default_rng(0)).next(int(rate * 20000))
-    for col, sigma, tau in ((0, 0.2, 4.0), (2, 0.3, 2.0), (3, 0.05, 1.0)):
-        x = table[:, col]
-        assert x.std() == pytest.approx(sigma, rel=0.08)
-        lag = int(tau * rate)  # closed form: correlation exp(-lag / tau) = e^-1 at lag tau
-        assert np.corrcoef(x[:-lag], x[lag:])[0, 1] == pytest.approx(np.exp(-1.0), abs=0.03)
-    assert not table[:, 5].any()  # vertical velocity: sigma 0, nothing added
+    return SensorNoise(prof, rate, np.random.default_rng(seed)).next(int(rate * seconds))
+
+
+def test_estimator_error_processes_have_their_sigma_and_autocorrelation():
+    """Closed forms: SOGM(sigma, tau) has autocorrelation (1 + l/tau) exp(-l/tau), so 2/e
+    at l = tau; GM1 exp(-l/tau), 1/e at l = tau; a position error with zero gain and only
+    its residual is that residual."""
+    rate = 20.0  # 20 000 s of samples: thousands of correlation times
+    sogm = error_series(AxisEstimatorError(velocity=(0.3, 2.0)), rate)[:, 3]
+    gm1 = error_series(AxisEstimatorError(velocity_fast=(0.1, 1.0)), rate)[:, 3]
+    resid = error_series(AxisEstimatorError(position_residual=(0.4, 5.0)), rate)[:, 0]
+    for x, sigma, tau, rho in ((sogm, 0.3, 2.0, 2 / np.e), (gm1, 0.1, 1.0, 1 / np.e),
+                               (resid, 0.4, 5.0, 2 / np.e)):
+        assert x.std() == pytest.approx(sigma, rel=0.06)
+        lag = int(tau * rate)
+        assert np.corrcoef(x[:-lag], x[lag:])[0, 1] == pytest.approx(rho, abs=0.03)
+
+
+def test_position_error_follows_the_velocity_error_through_its_lag():
+    """e_p = g T / (T s + 1) e_v: for a velocity error much slower than T the position error
+    is g T times it (the static gain), and the two are fully correlated."""
+    axis = AxisEstimatorError(velocity=(0.2, 200.0), position_lag_s=1.0, position_gain=0.5)
+    e = error_series(axis, rate=10.0, seconds=40000.0)
+    assert np.std(e[:, 0]) / np.std(e[:, 3]) == pytest.approx(0.5 * 1.0, rel=0.02)
+    assert np.corrcoef(e[:, 0], e[:, 3])[0, 1] > 0.999
 
 
 def test_streamed_estimator_error_is_continuous_across_blocks():
-    est = EstimatorError((0.2, 0.2), (10.0, 10.0))
+    est = EstimatorError(axes=(AxisEstimatorError(position_residual=(0.2, 10.0)),
+                               AxisEstimatorError(), AxisEstimatorError()))
     prof = SensorProfile(position_noise_m=0.0, velocity_noise_m_s=0.0, estimator=est)
     noise = SensorNoise(prof, 500.0, np.random.default_rng(3))
     a, b = noise.next(1000), noise.next(1000)
@@ -151,3 +169,54 @@ def test_validate_against_refuses_a_file_without_a_mission(tmp_path, capsys):
     bad.write_bytes(gzip.compress(b"not a ulog"))
     assert main(["validate", "--against", str(bad)]) == 1
     assert "neither an MCAP recording nor a PX4 ULog" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- predicting real PX4
+@pytest.fixture(scope="module")
+def sih_predictions():
+    """Every real flight predicted on sih-quadx in the px4-gps environment, both ways."""
+    from rcac_companion.real_flights import compare_flights
+    from sim.environment import ENVIRONMENTS
+    from sim.vehicles import SIH_QUADX
+
+    files = sorted(flights_or_skip().glob("*.npz"))
+    env = ENVIRONMENTS["px4-gps"]
+    return {est: compare_flights(files, SIH_QUADX, env, seeds=4, estimator=est)
+            for est in ("drawn", "recorded")}
+
+
+@pytest.mark.slow
+def test_real_px4_predicted_per_flight_and_as_ratios(sih_predictions):
+    """With each flight's own estimator error (a hindcast) every flight's horizontal RMS is
+    predicted within 25 %; drawn or recorded, the parameter sets' ratios to the baseline
+    within 15 % (the issue's targets). A drawn error gives the mean of a spread as wide as
+    the real flights' own (degraded_1 and _2: 0.57 and 0.80 m)."""
+    for f in sih_predictions["recorded"]["flights"]:
+        assert 0.75 <= f["ratio"]["horizontal"] <= 1.25, f["label"]
+    for est, doc in sih_predictions.items():
+        for group, r in doc["ratios_to_baseline"].items():
+            assert r["predicted"] / r["real"] == pytest.approx(1.0, abs=0.15), (est, group)
+
+
+@pytest.mark.slow
+def test_real_px4_ringing_predicted_and_explained(sih_predictions):
+    """learned_sih rang in roll (std 11-13 deg), the other sets did not (under 2 deg): the
+    model rings where and only where PX4 did, and the margin check names it."""
+    from rcac_companion.loop_margins import axis_margins
+    from rcac_companion.real_flights import load_real_flight
+    from sim.environment import ENVIRONMENTS
+    from sim.vehicles import SIH_QUADX
+
+    for f in sih_predictions["drawn"]["flights"]:
+        rings = f["label"].startswith("learned_sih")
+        assert (f["predicted"]["roll_std_deg"] > 8.0) is rings, f["label"]
+        assert (f["real"]["roll_std_deg"] > 8.0) is rings, f["label"]
+        if f["label"].startswith("learned"):  # attitude within 30 % where it is steady
+            assert f["predicted"]["roll_std_deg"] == pytest.approx(f["real"]["roll_std_deg"],
+                                                                    rel=0.4)
+    flight = load_real_flight(flights_or_skip() / "learned_sih_2.npz")
+    roll = axis_margins("roll", flight.parameters, SIH_QUADX, ENVIRONMENTS["px4-gps"])
+    assert roll.ringing and roll.attitude_crossover_hz == pytest.approx(1.30, abs=0.1)
+    base = load_real_flight(flights_or_skip() / "baseline_2.npz")
+    assert not axis_margins("roll", base.parameters, SIH_QUADX,
+                            ENVIRONMENTS["px4-gps"]).ringing

@@ -41,6 +41,7 @@ from rcac_companion.flight.connection import (
 )
 from rcac_companion.flight.offboard_flight import FlightOutcome, FlightPlan, OffboardFlight
 from rcac_companion.flight.parameters import (
+    ParameterError,
     VehicleParameters,
     mav_type,
     parameter_diff,
@@ -66,14 +67,18 @@ class ParameterSource:
 
 
 def gains_parameters(path: Path, vehicle: VehicleProfile, clamp: bool,
-                     mapping: str = "matched", xy: str = "mean") -> ParameterSource:
-    """A gains file mapped as ``validate`` maps it; out of PX4's ranges refused without
-    ``clamp`` (the error lists every value and says to use --clamp)."""
+                     mapping: str = "matched", xy: str = "mean",
+                     min_phase_margin_deg: float = 45.0) -> ParameterSource:
+    """A gains file mapped as ``validate`` maps it (the attitude loops' phase margin
+    enforced on the vehicle profile); out of PX4's ranges refused without ``clamp`` (the
+    error lists every value and says to use --clamp)."""
     from rcac_companion.gains import load_gains
-    from rcac_companion.px4_mapping import Mapping, gains_to_px4
+    from rcac_companion.px4_mapping import Mapping, gains_to_px4, with_phase_margin
 
     gains = load_gains(path)
-    mapped = gains_to_px4(gains.values, vehicle, Mapping.parse(mapping), xy, clamp=clamp)
+    mapped = with_phase_margin(gains_to_px4(gains.values, vehicle, Mapping.parse(mapping), xy,
+                                            clamp=clamp),
+                               vehicle, None, min_phase_margin_deg)
     return ParameterSource("gains", f"learned ({path.name})", dict(mapped.values), path,
                            mapped.report())
 
@@ -109,6 +114,66 @@ def file_parameters(path: Path) -> ParameterSource:
         return ParameterSource("file", path.name, out, path)
     values, types = read_qgc_params_typed(path)
     return ParameterSource("file", path.name, values, path, types=types)
+
+
+async def check_airframe(params: VehicleParameters, vehicle: VehicleProfile) -> list[str]:
+    """Compare the vehicle's control allocation (CA_*) and MPC_THR_HOVER with the profile
+    the gains are mapped for, before anything is changed: a different rotor count refuses
+    (RcacError), a different mixer or hover thrust warns (the torque per unit and the thrust
+    scale of the mapping would be off). Returns the lines to say."""
+    import dataclasses
+
+    import numpy as np
+
+    from sim.vehicles import Allocation
+
+    r = vehicle.rotors
+    params.types.setdefault("CA_ROTOR_COUNT", "INT32")
+    try:
+        count = int(await params.read("CA_ROTOR_COUNT"))
+    except ParameterError:
+        return ["the vehicle reports no CA_ROTOR_COUNT: its control allocation is not "
+                f"checked against the profile {vehicle.name!r}"]
+    if count != r.count:
+        raise RcacError(f"the vehicle has {count} rotors (CA_ROTOR_COUNT), the profile "
+                        f"{vehicle.name!r} {r.count}: give its profile with --vehicle PATH; "
+                        "nothing was changed")
+    names = [f"CA_ROTOR{i}_{k}" for i in range(count) for k in ("PX", "PY", "KM")]
+    got = await params.read_many(names)
+    alloc = Allocation(tuple((got[f"CA_ROTOR{i}_PX"], got[f"CA_ROTOR{i}_PY"])
+                             for i in range(count)),
+                       tuple(got[f"CA_ROTOR{i}_KM"] for i in range(count)))
+    lines = []
+    try:
+        theirs = dataclasses.replace(r, allocation=alloc).normalized_mixer()
+    except ValueError as exc:
+        return [f"the vehicle's CA_* allocation cannot be used ({exc}): not checked"]
+    diff = float(np.max(np.abs(theirs[:, 1:] - r.normalized_mixer()[:, 1:])))
+    if diff > 0.05:
+        lines.append(f"WARNING the vehicle's control allocation (CA_ROTORi_PX/PY/KM) mixes "
+                     f"differently from the profile {vehicle.name!r} (up to {diff:.2f} per "
+                     "unit command): the mapping's torque per unit would be off; give the "
+                     "vehicle's own profile with --vehicle PATH")
+    hover = await params.read("MPC_THR_HOVER")
+    expected = vehicle.hover_thrust_fraction
+    if abs(hover - expected) > 0.15 * expected:
+        lines.append(f"WARNING MPC_THR_HOVER is {hover:.3g} on the vehicle, the profile "
+                     f"{vehicle.name!r} hovers at {expected:.3g}: its mass or thrust may be off")
+    return lines
+
+
+def ringing_warnings(source: ParameterSource, vehicle: VehicleProfile) -> list[str]:
+    """One line per axis whose attitude loop has less than 30 deg of phase margin with these
+    parameters on the vehicle profile (it would ring: rcac_companion.loop_margins)."""
+    from rcac_companion.loop_margins import margins
+
+    if vehicle.rotors is None:
+        return []
+    from sim.environment import TargetEnvironment
+
+    return [f"WARNING {m.describe()}: below 30 deg, these parameters will ring on "
+            f"{vehicle.name}" for m in margins(source.values, vehicle,
+                                               TargetEnvironment()).values() if m.ringing]
 
 
 def check_values(source: ParameterSource, allow_out_of_range: bool = False, say=None) -> None:
@@ -212,6 +277,8 @@ async def fly_session(req: FlyRequest) -> dict:
     say = req.say
     req.plan.check_geofence()
     check_values(req.source, req.allow_out_of_range, say)
+    for line in ringing_warnings(req.source, req.vehicle):
+        say(line)
     embedded = None
     url_text = req.connect_url
     if url_text is None:
@@ -248,6 +315,8 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
             raise RcacError("the vehicle is armed or in the air: fly starts from a vehicle "
                             "disarmed on the ground; nothing was changed")
         params = VehicleParameters(ap.param, types=req.source.types)
+        for line in await check_airframe(params, req.vehicle):
+            say(line)
         safety = flight_parameters(req.link_loss, req.plan.mission.start_altitude_m)
         targets = {**req.source.values, **safety}
         current = await params.read_many(list(targets))
