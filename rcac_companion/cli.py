@@ -767,11 +767,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
     record_path = None if args.no_record else (args.record or stem.with_suffix(".mcap"))
     if record_path is not None:
         _writable_folder(record_path.parent)
+        if record_path.exists():
+            raise RcacError(f"--record {record_path}: exists (a recording is never "
+                            "overwritten)")
     _writable_folder(stem.parent)
     if args.rerun:
-        from rcac_companion.records.live import parse_rerun_spec
+        from rcac_companion.records.live import import_rerun, parse_rerun_spec
 
         parse_rerun_spec(args.rerun)
+        import_rerun()  # not installed: one line now, not after the upload
     say = _say(args)
     if args.gains is None and args.params is None:
         say(f"gains: {_gains_path(None)} (the last learn)")

@@ -346,3 +346,32 @@ def test_fly_checks_the_vehicles_allocation_against_the_profile(capsys, logs_tmp
                      "--connect", api_url(v), "--dry-run", "--json"]) == 0
         assert "WARNING" not in capsys.readouterr().err
         assert v.stats["param_sets"] == 0
+
+
+def test_a_failure_between_upload_and_take_off_restores_everything(monkeypatch, capsys,
+                                                                   logs_tmp):
+    from rcac_companion.errors import RcacError
+    from rcac_companion.flight import session
+
+    def broken(*args, **kwargs):
+        raise RcacError("the recording cannot be opened (test)")
+
+    monkeypatch.setattr(session, "_open_recorder", broken)
+    with running_vehicle(speed_factor=SPEED, boot_s=0.0) as v:
+        before = dict(v.table.values)
+        assert main(["fly", "helix", "--params", "degraded", "--allow-out-of-range",
+                     "--connect", api_url(v)]) == 1
+        err = capsys.readouterr().err
+        assert "not flown: every uploaded parameter restored (verified)" in err
+        assert err.strip().splitlines()[-1] == ("rcac-companion: error: the recording cannot "
+                                                "be opened (test)")
+        assert v.table.values == before and v.stats["param_sets"] > 0
+        assert not v.commander.s.armed
+
+
+def test_an_existing_recording_is_never_overwritten(tmp_path, capsys, logs_tmp):
+    rec = tmp_path / "taken.mcap"
+    rec.write_bytes(b"earlier flight")
+    assert main(["fly", "helix", "--params", "baseline", "--record", str(rec)]) == 1
+    assert "exists (a recording is never overwritten)" in capsys.readouterr().err
+    assert rec.read_bytes() == b"earlier flight"

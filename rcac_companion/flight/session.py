@@ -221,9 +221,14 @@ class FlyRequest:
 
 def flight_stem(logs: Path, mission_name: str) -> Path:
     """``logs/flights/<UTC time>-<mission>`` (the recording adds .mcap, the backup
-    -backup.params)."""
+    -backup.params); ``-2``, ``-3``... if a flight of that second exists already."""
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    return logs / "flights" / f"{stamp}-{mission_name}"
+    stem = logs / "flights" / f"{stamp}-{mission_name}"
+    n = 1
+    while any(stem.parent.glob(f"{stem.name}.*")) or any(stem.parent.glob(f"{stem.name}-b*")):
+        n += 1
+        stem = logs / "flights" / f"{stamp}-{mission_name}-{n}"
+    return stem
 
 
 def flight_parameters(link_loss: str, start_altitude_m: float) -> dict[str, float]:
@@ -338,7 +343,15 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
             + (f" ({report.retries} retries)" if report.retries else ""))
         summary["uploaded"] = report.written
         summary["upload_retries"] = report.retries
-        outcome = await _fly(req, ap, stop, flight_ref, current, report.written, summary)
+        try:
+            outcome = await _fly(req, ap, stop, flight_ref, current, report.written, summary)
+        except Exception:
+            # failed before the flight could start (a recording that cannot be opened, a
+            # live view that cannot start): the vehicle never took off; put it all back
+            left = await params.restore(current)
+            say("not flown: every uploaded parameter restored" + (
+                f" except {', '.join(left)}" if left else " (verified)"))
+            raise
         summary.update(_outcome_json(outcome))
         await _restore_after(req, params, current, safety, outcome, summary, say)
         return summary
