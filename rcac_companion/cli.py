@@ -26,9 +26,11 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"rcac-companion: error: {message} (see {self.prog} --help)\n")
 
 
-def _number(kind: type, minimum: float, inclusive: bool, what: str, bound: str):
-    """An argparse type: a finite ``kind`` above (or at, if ``inclusive``) ``minimum``;
-    ``what`` and ``bound`` word the two errors."""
+def _number(kind: type, minimum: float, inclusive: bool, what: str, bound: str,
+            maximum: float | None = None, unit: str = ""):
+    """An argparse type: a finite ``kind`` above (or at, if ``inclusive``) ``minimum`` and,
+    if given, at most ``maximum`` (``unit`` follows it in the message); ``what`` and
+    ``bound`` word the first two errors."""
 
     def parse(text: str):
         try:
@@ -37,16 +39,52 @@ def _number(kind: type, minimum: float, inclusive: bool, what: str, bound: str):
             raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
         if not (math.isfinite(value) and (value >= minimum if inclusive else value > minimum)):
             raise argparse.ArgumentTypeError(f"must be {bound}, got {text!r}")
+        if maximum is not None and value > maximum:
+            top = maximum if kind is int else f"{maximum:g}"
+            raise argparse.ArgumentTypeError(f"must be at most {top}{unit}, got {text!r}")
         return value
 
     return parse
 
+
+def _seconds(maximum: float, positive: bool = True):
+    """Seconds in (0, maximum] (or [0, maximum] if not ``positive``)."""
+    if positive:
+        return _number(float, 0.0, False, "a number of seconds", "a positive number of seconds",
+                       maximum, " s")
+    return _number(float, 0.0, True, "a number", "a non-negative number", maximum, " s")
+
+
+# Upper bounds of the command-line numbers: each keeps a typo from starting absurd work or
+# allocating absurd memory (README, "Bad input"); the libraries check the same limits.
+MAX_SEED = 2**32 - 1            # numpy's legacy seeding (scipy's differential evolution)
+MAX_FLIGHT_S = 3600.0           # a target flight's noise, wind and record are held in memory
+MAX_SEEDS = 100                 # validate: 4 controllers x seeds flights
+MAX_VALIDATE_FLIGHT_S = 14400.0  # validate: 4 x seeds x duration, every record kept (46 KB/s)
+MAX_DELAY_S = 1.0               # feedback delay (its delay line is allocated per flight)
+MAX_MOTOR_LAG_S = 1.0
+MAX_GUST_M_S = 50.0
+MAX_PHASE_MARGIN_DEG = 90.0     # a pure integrator's margin: more is not a sensible request
+MAX_BUDGET = 100_000            # tune points (about an hour per 1e5 on one core, source)
+MAX_WORKERS = 256
+MAX_TIMEOUT_S = 3600.0          # connect and health timeouts
+MAX_BOOT_S = 600.0
+MAX_LATENCY_S = 10.0            # packets held in the simulated link for this long
 
 _positive_seconds = _number(float, 0.0, False, "a number of seconds",
                             "a positive number of seconds")
 _non_negative_seconds = _number(float, 0.0, True, "a number", "a non-negative number")
 _positive_int = _number(int, 1, True, "a whole number", "at least 1")
 _positive_number = _number(float, 0.0, False, "a number", "a positive number")
+_seed = _number(int, 0, True, "a whole number", "a whole number >= 0", MAX_SEED,
+                " (seeds are 32-bit)")
+
+
+def _path(text: str) -> Path:
+    """An argparse type: a path that is not empty (``""`` would mean the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path names no file or folder")
+    return Path(text)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,10 +114,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="dopri5: adaptive Dormand-Prince 5(4), rtol 1e-8 (default); "
                        "rk4: fixed-step RK4")
     learn.add_argument("--step", type=_positive_seconds, default=0.01, metavar="S",
-                       help="rk4 step [s] (default 0.01)")
-    learn.add_argument("--out", type=Path, default=None, metavar="PATH",
+                       help="rk4 step [s] (default 0.01); an rk4 run of more than 1e+07 "
+                       "steps is refused")
+    learn.add_argument("--out", type=_path, default=None, metavar="PATH",
                        help="gains file to write (default: logs/gains.toml)")
-    learn.add_argument("--plots", type=Path, default=None, metavar="DIR",
+    learn.add_argument("--plots", type=_path, default=None, metavar="DIR",
                        help="folder for the figures (default: logs/plots/learn-MISSION)")
     learn.add_argument("--no-plots", action="store_true", help="skip the figures")
     learn.add_argument("--json", action="store_true",
@@ -102,25 +141,33 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--target", choices=("plant", "rotorpy"), default="plant",
                      help="plant: this project's target plant (default); rotorpy: RotorPy's "
                      "multirotor (optional extra; about 3x real time, control at 250 Hz)")
-    val.add_argument("--seeds", type=_positive_int, default=5, help="seeds per controller (5)")
+    val.add_argument("--seeds", type=_number(int, 1, True, "a whole number", "at least 1",
+                                             MAX_SEEDS), default=5,
+                     help=f"seeds per controller (5; at most {MAX_SEEDS}, and 4 x seeds x "
+                     f"duration at most {MAX_VALIDATE_FLIGHT_S:g} s of flight)")
     val.add_argument("--duration", type=_positive_seconds, default=60.0, metavar="S",
-                     help="flight length [s] (default 60)")
+                     help=f"flight length [s] (default 60; at most {MAX_FLIGHT_S:g})")
     val.add_argument("--settle", type=_non_negative_seconds, default=10.0, metavar="S",
                      help="score from this time on [s] (default 10)")
     val.add_argument("--feedforward", action="store_true",
                      help="send the mission's velocity as feed-forward (default: position only)")
     val.add_argument("--mapping", default="matched",
                      help="gains to PX4: matched (default), structure-aware, one-to-one")
-    val.add_argument("--min-phase-margin", type=_fraction, default=45.0, metavar="DEG",
+    val.add_argument("--min-phase-margin", type=_phase_margin, default=45.0, metavar="DEG",
                      help="lower each mapped attitude P until its attitude loop has this phase "
-                     "margin on the vehicle (default 45; 0: off)")
-    val.add_argument("--motor-lag", type=_positive_seconds, default=None, metavar="S",
-                     help="motor time constant up [s] (down is twice it); default the vehicle's")
-    val.add_argument("--delay", type=_non_negative_seconds, default=None, metavar="S",
-                     help="feedback delay [s] (default 0.010)")
-    val.add_argument("--gusts", type=_non_negative_seconds, default=0.0, metavar="M_S",
-                     help="wind gust standard deviation [m/s] (default 0: calm)")
-    val.add_argument("--out", type=Path, default=None, metavar="DIR",
+                     "margin on the vehicle (default 45; 0: off; at most 90)")
+    val.add_argument("--motor-lag", type=_seconds(MAX_MOTOR_LAG_S), default=None, metavar="S",
+                     help="motor time constant up [s] (down is twice it); default the "
+                     f"vehicle's; at most {MAX_MOTOR_LAG_S:g}")
+    val.add_argument("--delay", type=_seconds(MAX_DELAY_S, positive=False), default=None,
+                     metavar="S", help="feedback delay [s] (default 0.010): a whole number of "
+                     f"the target's steps (1 ms; rotorpy 4 ms), at most {MAX_DELAY_S:g}")
+    val.add_argument("--gusts", type=_number(float, 0.0, True, "a number", "a non-negative "
+                                             "number", MAX_GUST_M_S, " m/s"),
+                     default=0.0, metavar="M_S",
+                     help="wind gust standard deviation [m/s] (default 0: calm; at most "
+                     f"{MAX_GUST_M_S:g})")
+    val.add_argument("--out", type=_path, default=None, metavar="DIR",
                      help="folder for figures and comparison.json (default: logs/validate-MISSION)")
     val.add_argument("--no-plots", action="store_true", help="skip the figures")
     val.add_argument("--against", nargs="+", type=Path, default=None, metavar="FILE",
@@ -134,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--environment", default="default", metavar="NAME",
                      help="sensors, estimator and delays of the target: default, or px4-gps "
                      "(PX4's EKF with GPS, as calibrated on real PX4 SITL flights)")
-    val.add_argument("--record", type=Path, default=None, metavar="DIR",
+    val.add_argument("--record", type=_path, default=None, metavar="DIR",
                      help="record every simulated flight to DIR/CONTROLLER-seedN.mcap, as fly "
                      "records its flights (for replay and report)")
     val.add_argument("--json", action="store_true", help="print the comparison as JSON")
@@ -151,19 +198,23 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--method", choices=("grid", "random", "de"), default="random",
                       help="grid, random (Latin hypercube, default) or de (differential "
                       "evolution, scipy)")
-    tune.add_argument("--budget", type=_positive_int, default=None, metavar="N",
-                      help="points to evaluate (grid: first N; random: 100; de: 300)")
+    tune.add_argument("--budget", type=_number(int, 1, True, "a whole number", "at least 1",
+                                               MAX_BUDGET), default=None, metavar="N",
+                      help="points to evaluate (grid: first N; random: 100; de: 300; at most "
+                      f"{MAX_BUDGET})")
     tune.add_argument("--objective", choices=("source", "transfer", "combined"),
                       default="source",
                       help="source: learning-run RMS vs thresholds; transfer: learned gains "
                       "as PX4 parameters in the target over the baseline; combined: both "
                       "(<= 1 meets the thresholds and transfers within 1.3x)")
-    tune.add_argument("--workers", type=_positive_int, default=None, metavar="K",
-                      help="worker processes (default: all cores)")
+    tune.add_argument("--workers", type=_number(int, 1, True, "a whole number", "at least 1",
+                                                MAX_WORKERS), default=None, metavar="K",
+                      help=f"worker processes (default: all cores; at most {MAX_WORKERS})")
     tune.add_argument("--dask", default=None, metavar="ADDRESS",
                       help="send the work to a dask.distributed scheduler, e.g. tcp://host:8786")
-    tune.add_argument("--seed", type=int, default=0, help="random and de seed (default 0)")
-    tune.add_argument("--out", type=Path, default=None, metavar="DIR",
+    tune.add_argument("--seed", type=_seed, default=0,
+                      help=f"random and de seed (default 0; 0 to {MAX_SEED})")
+    tune.add_argument("--out", type=_path, default=None, metavar="DIR",
                       help="results folder (default: logs/tune-METHOD)")
     tune.add_argument("--resume", action="store_true",
                       help="continue a search in DIR, skipping finished points")
@@ -188,12 +239,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="PX4 shares x and y gains: which to use (default mean)")
     export.add_argument("--clamp", action="store_true",
                         help="bring out-of-range values into range (compensated, reported)")
-    export.add_argument("--min-phase-margin", type=_fraction, default=45.0, metavar="DEG",
+    export.add_argument("--min-phase-margin", type=_phase_margin, default=45.0, metavar="DEG",
                         help="lower each attitude P until its attitude loop has this phase "
-                        "margin on the vehicle (default 45; 0: off)")
+                        "margin on the vehicle (default 45; 0: off; at most 90)")
     export.add_argument("--environment", default="default", metavar="NAME",
                         help="delays and filters for the margin check: default or px4-gps")
-    export.add_argument("--out", type=Path, default=None, metavar="PREFIX",
+    export.add_argument("--out", type=_path, default=None, metavar="PREFIX",
                         help="output path without suffix (default: logs/params/VEHICLE)")
     export.add_argument("--json", action="store_true", help="print the parameters as JSON")
     export.set_defaults(func=cmd_params_export)
@@ -280,6 +331,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
         rates = {"rate_loop_hz": 250.0, "attitude_loop_hz": 250.0, "position_loop_hz": 50.0}
         fly = fly_rotorpy
     env = TargetEnvironment(sensors=sensors, wind=WindProfile(gust_std_m_s=args.gusts), **rates)
+    if args.delay is not None:
+        _check_delay(args.delay, 1.0 / (env.rate_loop_hz if fly else env.physics_hz),
+                     args.target)
     if args.settle >= args.duration:
         raise RcacError(f"--settle {args.settle:g} s must be shorter than --duration "
                         f"{args.duration:g} s")
@@ -288,6 +342,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
                                   args.settle)
     except ValueError as exc:
         raise RcacError(f"--duration: {exc}") from None
+    total = 4 * args.seeds * args.duration
+    if total > MAX_VALIDATE_FLIGHT_S:
+        raise RcacError(f"--seeds {args.seeds} x --duration {args.duration:g} s: the 4 "
+                        f"controllers would fly {total:g} s in all (about "
+                        f"{total * 46e3 / 1e9:.2g} GB of records held in memory); at most "
+                        f"{MAX_VALIDATE_FLIGHT_S:g} s, e.g. --seeds {args.seeds} --duration "
+                        f"{MAX_VALIDATE_FLIGHT_S / (4 * args.seeds):g}")
     out = args.out or logs_dir() / f"validate-{mission.name}"
     _writable_folder(out)
     if args.record is not None:
@@ -307,6 +368,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
         from rcac_companion.validation_plots import write_validation_plots
 
         plots = write_validation_plots(cmp, out)
+    for warning in doc["mapping_warnings"]:
+        print(warning, file=sys.stderr)
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
@@ -314,6 +377,18 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         print_validation(cmp, out, len(plots))
     return 0
+
+
+def _check_delay(delay_s: float, step_s: float, target: str) -> None:
+    """The target holds the feedback in a line of whole steps (``step_s``: the physics step,
+    or RotorPy's control tick): refuse a delay between two of them rather than round it
+    (0.0004 s was flown as no delay at all)."""
+    steps = delay_s / step_s
+    if abs(steps - round(steps)) > 1e-6:
+        below, above = math.floor(steps) * step_s, math.ceil(steps) * step_s
+        raise RcacError(f"--delay {delay_s:g} s is not a whole number of the {target} "
+                        f"target's {step_s * 1e3:g} ms steps (it would be flown as "
+                        f"{round(steps) * step_s:g} s); give {below:g} or {above:g}")
 
 
 def _environment(name: str, delay: float | None = None, motor_lag=None):
@@ -384,6 +459,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     space_path = str(args.space or default_space_path())
     load_space(space_path)
     out = args.out or logs_dir() / f"tune-{args.method}"
+    _writable_folder(out)
     workers = args.workers or os.cpu_count() or 1
     executor = Executor(workers, args.dask)
     try:
@@ -429,6 +505,7 @@ def cmd_params_export(args: argparse.Namespace) -> int:
     from rcac_companion.px4_mapping import (
         Mapping,
         gains_to_px4,
+        sign_warnings,
         with_phase_margin,
         write_qgc_params,
     )
@@ -440,12 +517,16 @@ def cmd_params_export(args: argparse.Namespace) -> int:
                                             args.xy, clamp=args.clamp),
                                vehicle, _environment(args.environment), args.min_phase_margin)
     prefix = args.out or logs_dir() / "params" / vehicle.name
+    if prefix.is_dir():
+        raise RcacError(f"--out {prefix}: is a folder; give a path without suffix, e.g. "
+                        f"{prefix / vehicle.name}")
     _writable_folder(prefix.parent)
     params_file = prefix.with_suffix(".params")
     json_file = prefix.with_suffix(".json")
+    warnings = sign_warnings(mapped)
     doc = {"vehicle": vehicle.name, "mapping": mapped.mapping.value, "xy_policy": mapped.xy_policy,
            "gains_file": str(path), "parameters": mapped.values, "report": mapped.report(),
-           "clamped": list(mapped.clamped)}
+           "clamped": list(mapped.clamped), "warnings": warnings}
     params_file.parent.mkdir(parents=True, exist_ok=True)
     # both files or neither: write next to them, then rename
     tmp_params, tmp_json = (p.with_name(f".{p.name}.tmp") for p in (params_file, json_file))
@@ -458,6 +539,8 @@ def cmd_params_export(args: argparse.Namespace) -> int:
     finally:
         tmp_params.unlink(missing_ok=True)
         tmp_json.unlink(missing_ok=True)
+    for line in warnings:
+        print(line, file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
@@ -485,12 +568,19 @@ def cmd_learn(args: argparse.Namespace) -> int:
     duration = mission.duration_s if args.duration is None else args.duration
     if args.step > duration:
         raise RcacError(f"--step {args.step:g} s is longer than the run ({duration:g} s)")
-    from rcac_companion.learn import MAX_DURATION_S
+    from rcac_companion.learn import MAX_DURATION_S, check_step
 
     if duration > MAX_DURATION_S:
         raise RcacError(f"--duration {duration:g} s: at most {MAX_DURATION_S:g} s")
+    try:
+        check_step(duration, args.step, args.integrator)
+    except ValueError as exc:
+        raise RcacError(f"--step: {exc}") from None
 
     out = args.out if args.out is not None else default_gains_path()
+    if out.is_dir():
+        raise RcacError(f"--out {out}: is a folder; give the gains file to write, e.g. "
+                        f"{out / 'gains.toml'}")
     plot_dir = None if args.no_plots else (args.plots or default_learning_plots_dir(mission.name))
     _writable_folder(out.parent)  # fail before the work, not after it
     if plot_dir is not None:
@@ -532,6 +622,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- flight commands
 _fraction = _number(float, 0.0, True, "a number", "a number >= 0")
+_phase_margin = _number(float, 0.0, True, "a number of degrees", "a number >= 0",
+                        MAX_PHASE_MARGIN_DEG, " deg")
+_timeout = _seconds(MAX_TIMEOUT_S)
+_speed_factor = _number(float, 0.01, True, "a number", "at least 0.01", 100.0)
 
 
 def _geofence(text: str):
@@ -575,18 +669,19 @@ def _add_parameter_source(p: argparse.ArgumentParser) -> None:
                    "(PX4 stores them; e.g. the degraded set's MPC_XY_VEL_P_ACC 0.9)")
     p.add_argument("--mapping", default="matched",
                    help="gains to PX4: matched (default), structure-aware, one-to-one")
-    p.add_argument("--min-phase-margin", type=_fraction, default=45.0, metavar="DEG",
+    p.add_argument("--min-phase-margin", type=_phase_margin, default=45.0, metavar="DEG",
                    help="lower each mapped attitude P until its attitude loop has this phase "
-                   "margin on the vehicle profile (default 45; 0: off); a parameter set "
-                   "below 30 deg is flown only with a warning")
+                   "margin on the vehicle profile (default 45; 0: off; at most 90); a "
+                   "parameter set below 30 deg is flown only with a warning")
 
 
 def _add_connect(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", default=None, metavar="URL",
                    help="MAVSDK URL of the vehicle, e.g. udpin://0.0.0.0:14540 (PX4 SITL), "
                    "serial:///dev/ttyAMA0:921600; default: a simulated vehicle started here")
-    p.add_argument("--connect-timeout", type=_positive_seconds, default=20.0, metavar="S",
-                   help="wait this long for the autopilot to answer (default 20 s)")
+    p.add_argument("--connect-timeout", type=_timeout, default=20.0, metavar="S",
+                   help="wait this long for the autopilot to answer (default 20 s; at most "
+                   f"{MAX_TIMEOUT_S:g})")
 
 
 def _add_fly(sub) -> None:
@@ -599,18 +694,19 @@ def _add_fly(sub) -> None:
     fly.add_argument("mission", help="waypoint, helix or the path of a mission .toml file")
     _add_parameter_source(fly)
     _add_connect(fly)
-    fly.add_argument("--speed-factor", type=_positive_number, default=1.0, metavar="F",
+    fly.add_argument("--speed-factor", type=_speed_factor, default=1.0, metavar="F",
                      help="vehicle seconds per wall second (the simulated vehicle runs at it; "
-                     "give PX4 SITL's own); default 1")
+                     "give PX4 SITL's own); default 1, in [0.01, 100]")
     fly.add_argument("--feedforward", action="store_true",
                      help="send the reference velocity with the position (as validate "
                      "--feedforward); default position only")
-    fly.add_argument("--duration", type=_positive_seconds, default=60.0, metavar="S",
-                     help="mission length [s] (default 60, as validate)")
+    fly.add_argument("--duration", type=_seconds(MAX_FLIGHT_S), default=60.0, metavar="S",
+                     help=f"mission length [s] (default 60, as validate; at most {MAX_FLIGHT_S:g})")
     fly.add_argument("--settle", type=_non_negative_seconds, default=10.0, metavar="S",
                      help="score the tracking error from this mission time on (default 10)")
-    fly.add_argument("--rate", type=_positive_number, default=50.0, metavar="HZ",
-                     help="setpoint rate (default 50 Hz)")
+    fly.add_argument("--rate", type=_number(float, 1.0, True, "a number", "at least 1", 200.0,
+                                            " Hz"), default=50.0, metavar="HZ",
+                     help="setpoint rate (default 50 Hz, in [1, 200])")
     fly.add_argument("--max-error", type=_positive_number, default=2.0, metavar="M",
                      help="abort when the tracking error exceeds this (default 2 m)")
     fly.add_argument("--geofence", type=_geofence, default=(30.0, 20.0), metavar="R,H",
@@ -619,8 +715,9 @@ def _add_fly(sub) -> None:
     fly.add_argument("--link-loss", choices=("land", "hold", "keep"), default="land",
                      help="what PX4 does if the link is lost, set for the flight and restored "
                      "after: land (NAV_DLL_ACT 3, default), hold (1), keep the vehicle's")
-    fly.add_argument("--health-timeout", type=_positive_seconds, default=90.0, metavar="S",
-                     help="wait this long for a healthy, armable vehicle (default 90 s)")
+    fly.add_argument("--health-timeout", type=_timeout, default=90.0, metavar="S",
+                     help="wait this long for a healthy, armable vehicle (default 90 s; at most "
+                     f"{MAX_TIMEOUT_S:g})")
     fly.add_argument("--dry-run", action="store_true",
                      help="connect, print the parameter diff, upload nothing, do not fly")
     fly.add_argument("--restore-after", action="store_true",
@@ -630,8 +727,8 @@ def _add_fly(sub) -> None:
     fly.add_argument("--no-record", action="store_true", help="do not record the flight")
     fly.add_argument("--rerun", default=None, metavar="SPEC",
                      help="live view: spawn, serve[:PORT], connect:URL or save:FILE.rrd")
-    fly.add_argument("--seed", type=int, default=0,
-                     help="the simulated vehicle's noise seed (default 0)")
+    fly.add_argument("--seed", type=_seed, default=0,
+                     help=f"the simulated vehicle's noise seed (default 0; 0 to {MAX_SEED})")
     fly.add_argument("--json", action="store_true", help="print the summary as JSON")
     fly.set_defaults(func=cmd_fly)
 
@@ -643,26 +740,33 @@ def _add_sim_vehicle(sub) -> None:
         description="A simulated PX4 v1.15 vehicle on MAVLink/UDP, as PX4 SITL: it sends to "
         "14550 (ground station) and 14540 (API/offboard) on 127.0.0.1 from 18570 and 14580, "
         "shifted by --instance, and answers whoever talks to it.")
-    sv.add_argument("--speed-factor", type=_positive_number, default=1.0, metavar="F",
-                    help="vehicle seconds per wall second (default 1)")
+    sv.add_argument("--speed-factor", type=_speed_factor, default=1.0, metavar="F",
+                    help="vehicle seconds per wall second (default 1, in [0.01, 100])")
     sv.add_argument("--vehicle", default="x500", metavar="NAME|PATH",
                     help="x500 (default), paper, sih-quadx or a vehicle .toml file")
-    sv.add_argument("--seed", type=int, default=0, help="noise, wind and packet-loss seed")
-    sv.add_argument("--instance", type=int, default=0, metavar="N",
-                    help="shift every port by N, as PX4 SITL instances do (default 0)")
+    sv.add_argument("--seed", type=_seed, default=0,
+                    help=f"noise, wind and packet-loss seed (default 0; 0 to {MAX_SEED})")
+    sv.add_argument("--instance", type=_number(int, 0, True, "a whole number", "at least 0",
+                                               100), default=0, metavar="N",
+                    help="shift every port by N, as PX4 SITL instances do (default 0; at most "
+                    "100)")
     sv.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
                     help="address to bind (default 127.0.0.1; 0.0.0.0 to accept other hosts)")
     sv.add_argument("--remote", default="127.0.0.1", metavar="ADDR",
                     help="where to send until someone talks to us (default 127.0.0.1)")
-    sv.add_argument("--boot-time", type=_non_negative_seconds, default=5.0, metavar="S",
-                    help="vehicle time until GPS and estimator are healthy (default 5 s)")
+    sv.add_argument("--boot-time", type=_seconds(MAX_BOOT_S, positive=False), default=5.0,
+                    metavar="S", help="vehicle time until GPS and estimator are healthy "
+                    f"(default 5 s; at most {MAX_BOOT_S:g})")
     sv.add_argument("--start", type=_triple, default=(-0.5, -0.3, 1.5), metavar="N,E,D",
                     help="where it stands in PX4's local frame (default -0.5,-0.3,1.5)")
     faults = sv.add_argument_group("faults")
-    faults.add_argument("--packet-loss", type=_fraction, default=0.0, metavar="P",
-                        help="drop each packet, both ways, with probability P")
-    faults.add_argument("--latency", type=_non_negative_seconds, default=0.0, metavar="S",
-                        help="delay each packet, both ways, by S (vehicle time)")
+    faults.add_argument("--packet-loss", type=_number(float, 0.0, True, "a number",
+                                                      "a number >= 0", 0.99),
+                        default=0.0, metavar="P",
+                        help="drop each packet, both ways, with probability P (at most 0.99)")
+    faults.add_argument("--latency", type=_seconds(MAX_LATENCY_S, positive=False), default=0.0,
+                        metavar="S", help="delay each packet, both ways, by S (vehicle time; "
+                        f"at most {MAX_LATENCY_S:g})")
     faults.add_argument("--cut-link-at", type=_non_negative_seconds, default=None,
                         metavar="S", help="cut both links at vehicle time S")
     faults.add_argument("--cut-link-for", type=_positive_seconds, default=math.inf,
@@ -780,7 +884,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     if args.gains is None and args.params is None:
         say(f"gains: {_gains_path(None)} (the last learn)")
     for note in source.notes:
-        if note.startswith("CLAMPED"):
+        if note.startswith(("CLAMPED", "MARGIN", "WARNING")):
             say(note)
     req = FlyRequest(plan=plan, source=source, vehicle=vehicle, connect_url=args.connect,
                      out_stem=stem, record=record_path is not None, record_path=record_path,

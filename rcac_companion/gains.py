@@ -12,8 +12,19 @@
     [final_errors]              # RMS over the last 20 s of the learning run
 
 A file is validated on load: the format tag, ``units = "SI"``, all six loops with three
-finite numbers each, nothing else in ``[gains]``. Anything else is a :class:`GainsFileError`
-naming the file and the key. Values in ``[provenance]`` are kept as read.
+finite numbers each, each within the sane bound below, nothing else in ``[gains]``. Anything
+else is a :class:`GainsFileError` naming the file and the key. Values in ``[provenance]`` are
+kept as read.
+
+Sane bound: every gain, in SI units, has ``|k| <= MAX_ABS_GAIN = 1e4`` (outer loops: k_p1
+[1/s], k_p2 [N/(m/s)], k_i [N/m]; inner loops: k_p1 [1/s], k_p2 [N m/(rad/s)], k_i
+[N m/rad]). The learned gains measured (both missions, presets default and paper) are at
+most 4.5 in magnitude; the largest PX4 range in these units on the 2.06-kg x500 ends at about
+120 (MPC_XY_VEL_I_ACC 60 (m/s^2)/m). 1e4 leaves two orders of magnitude of headroom over that
+and refuses, before any work, what no multirotor loop can use (an outer k_p2 of 1e4 N/(m/s)
+on 2 kg is a 5000-rad/s velocity loop) and what overflows downstream (1e300 gave ``nan`` and
+``inf`` PX4 parameters). :class:`GainSet` checks the same bound, so a learning run whose
+gains leave it writes no file.
 """
 
 from __future__ import annotations
@@ -31,6 +42,9 @@ from rcac_companion.errors import GainsFileError
 from sim.toml_fields import REQUIRED, Fields, read_toml
 
 FORMAT = "rcac-companion/gains/1"
+MAX_ABS_GAIN = 1e4
+"""Largest |gain| accepted, in SI units (see the module docstring)."""
+GAIN_NAMES = ("k_p1", "k_p2", "k_i")
 GAIN_UNITS = {
     "outer": {
         "k_p1": "1/s inside e_v; N/m in the direct term k_p1 e",
@@ -66,6 +80,10 @@ class GainSet:
         bad = [f"{LOOPS[i]}[{j}]" for i, j in zip(*np.nonzero(~np.isfinite(v)))]
         if bad:
             raise GainsFileError(f"gains must be finite; non-finite: {', '.join(bad)}")
+        big = _out_of_bounds(v)
+        if big:
+            raise GainsFileError(f"gains must lie within |k| <= {MAX_ABS_GAIN:g} (SI units); "
+                                 f"{big}")
         object.__setattr__(self, "values", v)
 
     def as_dict(self) -> dict[str, list[float]]:
@@ -118,11 +136,21 @@ def load_gains(path: Path) -> GainSet:
     g = top.table_of("gains", REQUIRED)
     rows = [g.numbers(loop, REQUIRED, length=3) for loop in LOOPS]
     g.finish()
+    big = _out_of_bounds(np.array(rows))
+    if big:
+        raise GainsFileError(f"{path}: [gains]: {big}: outside the sane bound |k| <= "
+                             f"{MAX_ABS_GAIN:g} in SI units (rcac_companion/gains.py)")
     top.raw("gain_units")
     provenance = top.raw("provenance", {})
     final_errors = top.raw("final_errors", {})
     top.finish()
     return GainSet(np.array(rows), provenance, final_errors)
+
+
+def _out_of_bounds(values: np.ndarray) -> str:
+    """The gains beyond :data:`MAX_ABS_GAIN`, as ``"x k_p1 = 1e+300, ..."`` ('' if none)."""
+    return ", ".join(f"{LOOPS[i]} {GAIN_NAMES[j]} = {values[i, j]:.6g}"
+                     for i, j in zip(*np.nonzero(np.abs(values) > MAX_ABS_GAIN)))
 
 
 def _tomlable(value):

@@ -6,7 +6,18 @@ paper's ``p0`` column. How ``p0`` is read is stated once per file in ``p0_readin
 
 - ``"r_theta"``: R_theta = p0 (this project's reading of the paper's table; see the docs);
 - ``"covariance"``: P(0) = p0 I, so R_theta = 1 / p0 (the literal reading; with the paper's
-  numbers it diverges in the first 0.05 s, see docs/method-notes.md).
+  numbers it diverges within 0.03 s, see docs/learning.md).
+
+``p0_reading = "covariance"`` with a loop that gives ``r_theta`` is refused: the reading
+applies only to ``p0`` and would be recorded in the gains file's provenance although it
+changed nothing there.
+
+Sane bounds, checked on load with the file and key named: R_z, R_theta and p0 (so R_theta in
+either reading) within [1e-12, 1e12] (:data:`WEIGHT_RANGE`; the presets and the default
+search space use 1e-5 to 1e6); G_f of order at most 6 with every pole within 1e3 rad/s of
+the origin (:data:`MAX_FILTER_ORDER`, :data:`MAX_POLE_RAD_S`; the paper's are 0.5 to 3 rad/s):
+the adaptive step shrinks to about 3/|pole| (measured: a pole at 1e5 rad/s took 30,000
+recorded steps per second of run, so 3e6 steps and about 2.5 GB of record for 100 s).
 
 The ``[controller]`` table holds :class:`~rcac_companion.controller.ControllerOptions`.
 
@@ -32,6 +43,11 @@ from rcac_companion.rcac import realize_filter
 
 PRESETS = ("default", "paper", "paper-literal")
 P0_READINGS = ("r_theta", "covariance")
+WEIGHT_RANGE = (1e-12, 1e12)
+"""Sane bounds of R_z, R_theta and p0 (module docstring)."""
+MAX_FILTER_ORDER = 6
+MAX_POLE_RAD_S = 1e3
+"""G_f: highest order and largest |pole| [rad/s] accepted (module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -97,20 +113,45 @@ def _read_loop(f: Fields, p0_reading: str) -> LoopHyperparameters:
         realize_filter(num, den)
     except ValueError as exc:
         raise f.error(f"{f.where}: {exc}") from None
+    _check_filter(f, den)
     r_z = f.number("r_z", REQUIRED, positive=True)
+    _check_weights(f, "r_z", [r_z])
     raw_rt, raw_p0 = f.raw("r_theta"), f.raw("p0")
     if (raw_rt is None) == (raw_p0 is None):
         raise f.error(f"{f.where}: give exactly one of r_theta and p0")
     key = "r_theta" if raw_rt is not None else "p0"
+    if key == "r_theta" and p0_reading == "covariance":
+        raise f.fail("r_theta", 'p0_reading = "covariance" reads only p0 (P(0) = p0 I, '
+                     "R_theta = 1/p0), so it would have no effect on this r_theta; give p0 "
+                     'here, or remove p0_reading (or set it to "r_theta")')
     value = f.table[key]
     if isinstance(value, list):
         values = f.numbers(key, length=3, positive=True)
     else:
         values = [f.number(key, positive=True)] * 3
+    _check_weights(f, key, values)
     if key == "p0" and p0_reading == "covariance":
         values = [1.0 / v for v in values]
     f.finish()
     return LoopHyperparameters(tuple(num), tuple(den), r_z, tuple(values))
+
+
+def _check_weights(f: Fields, key: str, values: list[float]) -> None:
+    lo, hi = WEIGHT_RANGE
+    for v in values:
+        if not lo <= v <= hi:
+            raise f.fail(key, f"{v:g} is outside the sane range [{lo:g}, {hi:g}]")
+
+
+def _check_filter(f: Fields, den: list[float]) -> None:
+    coeffs = np.trim_zeros(np.asarray(den, dtype=float), "f")
+    if coeffs.size - 1 > MAX_FILTER_ORDER:
+        raise f.fail("gf_den", f"order {coeffs.size - 1} is above {MAX_FILTER_ORDER}")
+    fastest = float(np.max(np.abs(np.roots(coeffs)))) if coeffs.size > 1 else 0.0
+    if fastest > MAX_POLE_RAD_S:
+        raise f.fail("gf_den", f"a pole at {fastest:.4g} rad/s is faster than "
+                     f"{MAX_POLE_RAD_S:g} rad/s (the learning run's step would shrink to "
+                     f"about {3.0 / fastest:.2g} s)")
 
 
 def _read_controller(f: Fields | None) -> ControllerOptions:

@@ -537,6 +537,26 @@ class Run:
 MAX_DURATION_S = 86400.0
 """Longest run :func:`simulate` accepts [s]; its record must fit in memory."""
 
+MAX_RK4_STEPS = 10_000_000
+"""Most ``rk4`` steps one run may take: 1e7 steps are about 2.5 minutes of computing (a
+100-s run at 10 us steps); a smaller step is refused rather than started for hours."""
+
+
+def check_step(duration_s: float, step_s: float, integrator: str = "rk4") -> None:
+    """Refuse (ValueError) a step that is not positive, longer than the run, or, for ``rk4``,
+    would need more than :data:`MAX_RK4_STEPS` steps; for ``dopri5`` (where it is the first
+    step tried) one below :data:`MIN_STEP_S`, where the adaptive step counts as collapsed."""
+    if not (math.isfinite(step_s) and 0.0 < step_s <= duration_s):
+        raise ValueError(f"step must be positive and at most the duration, got {step_s!r}")
+    if integrator == "rk4" and duration_s / step_s > MAX_RK4_STEPS:
+        raise ValueError(f"{step_s:g} s would take {duration_s / step_s:.3g} RK4 steps for "
+                         f"{duration_s:g} s; at most {MAX_RK4_STEPS:.0e} (a step of at least "
+                         f"{duration_s / MAX_RK4_STEPS:.3g} s)")
+    if integrator == "dopri5" and step_s < MIN_STEP_S:
+        raise ValueError(f"{step_s:g} s is below the smallest Dormand-Prince step "
+                         f"{MIN_STEP_S:g} s")
+
+
 INTEGRATORS = ("dopri5", "rk4")
 """``dopri5``: adaptive Dormand-Prince 5(4) (default; fewest evaluations for a given accuracy,
 see docs/learning.md); ``rk4``: classic fixed-step Runge-Kutta."""
@@ -582,10 +602,9 @@ def simulate(
     if duration_s > MAX_DURATION_S:
         raise ValueError(f"duration must be at most {MAX_DURATION_S:g} s (a day of flight), "
                          f"got {duration_s:g} s")
-    if not (math.isfinite(step_s) and 0.0 < step_s <= duration_s):
-        raise ValueError(f"step must be positive and at most the duration, got {step_s!r}")
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choices: {', '.join(INTEGRATORS)}")
+    check_step(duration_s, step_s, integrator)
     runner = _run_rk4 if integrator == "rk4" else _run_dopri5
     x = loop.initial_state()
     status, t_end, hist, stages, weights, step = runner(
@@ -687,17 +706,70 @@ def require_ok(run: Run, what: str = "learning run") -> Run:
     return run
 
 
+REFERENCE_MAX_EVALUATIONS = 1_000_000
+"""Right-hand-side evaluations :func:`simulate_reference` may spend: the 100-s runs of the
+tests and benchmarks take 4,300-8,900 at rtol 1e-9 and 11,000-31,000 at rtol 1e-13 (about
+7 us each), so 1e6 is over 30x the most measured and about 10 s; a law that diverges or turns
+stiff without leaving the bounds is stopped here."""
+
+
+def _out_of_bounds(t: float, x: np.ndarray) -> float:
+    """solve_ivp event: positive inside the compiled integrators' bounds (|position| <=
+    POSITION_BOUND_M, |body rate| <= RATE_BOUND_RAD_S), negative outside or non-finite."""
+    body = x[:BODY_SIZE]
+    if not np.all(np.isfinite(body)):
+        return -1.0
+    return min(POSITION_BOUND_M - float(np.max(np.abs(body[0:3]))),
+               RATE_BOUND_RAD_S - float(np.max(np.abs(body[10:13]))))
+
+
+_out_of_bounds.terminal = True
+
+
+class _EvaluationBudget(Exception):
+    pass
+
+
 def simulate_reference(loop: ClosedLoop, duration_s: float, rtol: float = 1e-9,
-                       atol: float = 1e-9, method: str = "DOP853"):
+                       atol: float = 1e-9, method: str = "DOP853",
+                       max_evaluations: int = REFERENCE_MAX_EVALUATIONS):
     """Integrate the same closed loop with ``scipy.integrate.solve_ivp`` (adaptive step).
 
-    Returns the ``OdeResult``; its ``y[:, -1]`` is the final state. Slow (the right-hand
-    side is called from Python): a reference, not a tool.
+    Returns the ``OdeResult``; its ``y[:, -1]`` is the final state (only the final state is
+    kept, so memory does not grow with the steps). Slow (the right-hand side is called from
+    Python): a reference, not a tool.
+
+    Raises:
+        DivergedError: the run left the bounds of :func:`simulate` (1e3 m, 100 rad/s) or
+            went non-finite (a terminal event), spent more than ``max_evaluations``
+            right-hand-side evaluations (a stiff or diverging law), or solve_ivp failed. A
+            broken law fails in seconds instead of running for CPU-minutes into gigabytes.
     """
     from scipy.integrate import solve_ivp
 
-    return solve_ivp(loop.rhs(), (0.0, duration_s), loop.initial_state(), method=method,
-                     rtol=rtol, atol=atol)
+    f = loop.rhs()
+    seen = {"n": 0, "t": 0.0}
+
+    def counted(t: float, x: np.ndarray) -> np.ndarray:
+        seen["n"] += 1
+        seen["t"] = t
+        if seen["n"] > max_evaluations:
+            raise _EvaluationBudget
+        return f(t, x)
+
+    try:
+        res = solve_ivp(counted, (0.0, duration_s), loop.initial_state(), method=method,
+                        rtol=rtol, atol=atol, t_eval=(duration_s,), events=_out_of_bounds)
+    except _EvaluationBudget:
+        raise DivergedError(f"reference run stopped at t = {seen['t']:.3f} s after "
+                            f"{max_evaluations} evaluations (a stiff or diverging law)") from None
+    if res.status == 1:
+        raise DivergedError(f"reference run diverged at t = {res.t_events[0][0]:.3f} s: left "
+                            f"the bounds (|position| > {POSITION_BOUND_M:g} m or |rate| > "
+                            f"{RATE_BOUND_RAD_S:g} rad/s) or went non-finite")
+    if not res.success:
+        raise DivergedError(f"reference run failed at t = {seen['t']:.3f} s: {res.message}")
+    return res
 
 
 def gains_of_state(loop: ClosedLoop, x: np.ndarray) -> np.ndarray:

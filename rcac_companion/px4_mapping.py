@@ -259,6 +259,35 @@ def gains_to_px4(gains, vehicle: VehicleProfile, mapping: Mapping = Mapping.MATC
     return Px4Mapping(values, raw, clamped, discarded, mapping, xy_policy, changes + notes)
 
 
+def sign_warnings(mapped: Px4Mapping) -> list[str]:
+    """One WARNING line per mapped value whose sign the clamping reversed, saying what that
+    does to the loop. PX4's gain ranges hold no negative values, so a negative learned value
+    can only be clamped to a positive one (e.g. MPC_Z_VEL_I_ACC -0.0144 -> 0.2, PX4's
+    minimum). Warned, not refused: PX4 cannot store the learned sign at all, the reversed
+    integral is the direction that removes a constant offset, and validate flies (and
+    scores) exactly the clamped values."""
+    lines = []
+    for name, value in mapped.values.items():
+        before = mapped.unclamped.get(name, value)
+        if not before * value < 0.0:
+            continue
+        p = PX4_PARAMETERS[name]
+        integral = name.endswith(("_I", "_I_ACC"))
+        what = ("integral action" if integral else "proportional (damping) action"
+                if name.endswith(("RATE_P", "_VEL_P_ACC")) else "outer-loop stiffness")
+        line = (f"WARNING {name}: --clamp reversed its sign, {before:.6g} -> {value:.6g} "
+                f"(PX4's range [{p.minimum}, {p.maximum}] {p.unit} holds no value of the "
+                f"learned sign): the {what} of this loop now acts against the learned law's.")
+        if integral:
+            line += (" The learned law's negative integral slowly pushed the loop away from a "
+                     "constant offset (a slow unstable pole); PX4's positive one pulls it out "
+                     f"(e.g. a hover-thrust error) at {value:g}"
+                     + (", the weakest PX4 allows." if value == p.minimum else "."))
+        lines.append(line + " The flown loop is not the learned one; `rcac-companion "
+                     "validate` flies these clamped values.")
+    return lines
+
+
 DEFAULT_PHASE_MARGIN_DEG = 45.0
 
 

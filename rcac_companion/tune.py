@@ -62,6 +62,12 @@ TRANSFER_TARGET = 1.3  # learned_px4 within 1.3x of the PX4 baseline's horizonta
 THRESHOLDS = {"waypoint": {"x": 0.05, "y": 0.05, "z": 0.05}}
 DEFAULT_THRESHOLD = {"x": 0.10, "y": 0.10, "z": 0.10, "yaw": 0.05}
 FAILED = math.inf
+MAX_SEED = 2**32 - 1
+"""Seeds are 32-bit: scipy's differential evolution seeds numpy's legacy generator."""
+MAX_LEVELS = 1000
+"""Most grid levels (``points``) of one dimension."""
+MAX_GRID = 100_000
+"""Most points of a whole grid searched without a budget (the CLI's largest --budget)."""
 
 
 class SpaceError(RcacError, ValueError):
@@ -154,6 +160,9 @@ def load_space(path: str | Path) -> SearchSpace:
             raise SpaceError(f"{f.where}: empty range: low {low:g} must be below high {high:g}")
         if points != int(points):
             raise SpaceError(f"{f.where}: points: expected a whole number, found {points:g}")
+        if points > MAX_LEVELS:
+            raise SpaceError(f"{f.where}: points: at most {MAX_LEVELS}, found {points:g}")
+        _check_range(f.where, field, low, high, [base.loops[lp] for lp in loops])
         dims.append(Dimension(name, tuple(loops), field, low, high, scale, int(points)))
     dims_f.finish()
     if not dims:
@@ -166,6 +175,23 @@ def load_space(path: str | Path) -> SearchSpace:
                 options[key] = value
         options_f.finish()
     return SearchSpace(base, tuple(dims), options, str(path))
+
+
+def _check_range(where: str, field: str, low: float, high: float, loops) -> None:
+    """A dimension's whole range must give hyperparameters that a file could hold (the
+    sane bounds of :mod:`rcac_companion.hyperparameters`)."""
+    from rcac_companion.hyperparameters import MAX_POLE_RAD_S, WEIGHT_RANGE
+
+    if field in ("r_theta", "r_z"):
+        lo, hi = WEIGHT_RANGE
+        if low < lo or high > hi:
+            raise SpaceError(f"{where}: {field} from {low:g} to {high:g} leaves the sane range "
+                             f"[{lo:g}, {hi:g}]")
+        return
+    fastest = max(float(np.max(np.abs(np.roots(lp.gf_den)), initial=0.0)) for lp in loops)
+    if fastest * high > MAX_POLE_RAD_S:
+        raise SpaceError(f"{where}: pole_scale up to {high:g} puts a pole at "
+                         f"{fastest * high:.4g} rad/s, faster than {MAX_POLE_RAD_S:g} rad/s")
 
 
 def default_space_path() -> Path:
@@ -295,12 +321,14 @@ def point_key(values: dict[str, float]) -> str:
     return json.dumps({k: float(f"{v:.12g}") for k, v in sorted(values.items())})
 
 
-def grid_points(space: SearchSpace) -> list[dict[str, float]]:
+def grid_points(space: SearchSpace, limit: int | None = None) -> list[dict[str, float]]:
+    """The grid's points in order (the first ``limit`` of them, if given)."""
     import itertools
 
     levels = [d.levels() for d in space.dimensions]
     names = [d.name for d in space.dimensions]
-    return [dict(zip(names, combo)) for combo in itertools.product(*levels)]
+    return [dict(zip(names, combo))
+            for combo in itertools.islice(itertools.product(*levels), limit)]
 
 
 def random_points(space: SearchSpace, n: int, seed: int) -> list[dict[str, float]]:
@@ -392,12 +420,14 @@ class ResultsFile:
 
     def __init__(self, path: Path, resume: bool):
         self.path = path
+        self.appended = 0
         self.done: dict[str, dict] = {}
         if path.exists():
             if not resume:
                 raise RcacError(f"{path} exists: pass --resume to continue that search, or "
                                 "choose another --out")
-            for line in path.read_text().splitlines():
+            # undecodable bytes (a line cut by a kill, a damaged disk) fail json.loads below
+            for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
                 if not line.strip():
                     continue
                 try:
@@ -412,6 +442,7 @@ class ResultsFile:
     def append(self, rec: dict) -> None:
         self._fh.write(json.dumps(rec) + "\n")
         self._fh.flush()
+        self.appended += 1
 
     def close(self) -> None:
         self._fh.close()
@@ -458,16 +489,21 @@ def search(space_path: str, missions: Sequence[str], method: str, budget: int | 
         raise RcacError(f"unknown objective {objective!r}; choices: {', '.join(OBJECTIVES)}")
     if budget is not None and budget <= 0:
         raise RcacError(f"budget must be at least 1, got {budget}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise RcacError(f"seed must be a whole number from 0 to {MAX_SEED}, got {seed!r}")
     space = load_space(space_path)
+    size = math.prod(d.points for d in space.dimensions)
+    if method == "grid" and budget is None and size > MAX_GRID:
+        raise RcacError(f"the grid of {space_path} has {size:g} points, more than {MAX_GRID}: "
+                        "give a budget (--budget N searches its first N) or fewer points")
     task = Task(str(space_path), tuple(missions), objective)
+    fresh = not (Path(out_dir) / "results.jsonl").exists()
     _check_identity(Path(out_dir), space_path, missions, objective, resume)
     results_file = ResultsFile(Path(out_dir) / "results.jsonl", resume)
     started = time.perf_counter()
     try:
         if method == "grid":
-            points = grid_points(space)
-            if budget is not None:
-                points = points[:budget]
+            points = grid_points(space, budget)
             results, new, reused = run_points(task, points, executor, results_file, chunk_size,
                                               progress)
         elif method == "random":
@@ -478,6 +514,13 @@ def search(space_path: str, missions: Sequence[str], method: str, budget: int | 
             results, new, reused = _differential_evolution(space, task, budget or 300, seed,
                                                            executor, results_file, progress,
                                                            chunk_size)
+    except BaseException:
+        results_file.close()
+        if fresh and results_file.appended == 0:
+            # nothing to resume: leave no results.jsonl / search.json asking for --resume
+            (Path(out_dir) / "results.jsonl").unlink(missing_ok=True)
+            (Path(out_dir) / "search.json").unlink(missing_ok=True)
+        raise
     finally:
         results_file.close()
     return SearchResult(results, new, reused, time.perf_counter() - started)
@@ -499,7 +542,13 @@ def _check_identity(out_dir: Path, space_path: str, missions, objective: str,
         raise RcacError(f"{out_dir} has results but no search.json: cannot tell which search "
                         "made them; choose another --out")
     if resume and path.exists():
-        before = json.loads(path.read_text())
+        try:
+            before = json.loads(path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            raise RcacError(f"{path}: not a readable search.json: cannot tell which search "
+                            "made these results; choose another --out") from None
+        if not isinstance(before, dict):
+            before = {}
         changed = [k for k in identity if before.get(k) != identity[k]]
         if changed:
             raise RcacError(f"{out_dir} holds a different search ({', '.join(changed)} "

@@ -24,6 +24,7 @@ from rcac_companion.px4_mapping import (
     Mapping,
     Px4Mapping,
     gains_to_px4,
+    sign_warnings,
     with_phase_margin,
 )
 from rcac_companion.transfer import (
@@ -92,6 +93,7 @@ class Comparison:
             "mapping": self.mapping.mapping.value,
             "learned_px4_parameters": self.mapping.values,
             "mapping_report": self.mapping.report(),
+            "mapping_warnings": sign_warnings(self.mapping),
         }
 
 

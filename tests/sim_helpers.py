@@ -13,11 +13,15 @@ from sim.vehicles import X500  # noqa: E402
 
 
 @contextlib.contextmanager
-def running_vehicle(**config):
-    """A :class:`SimulatedVehicle` running on a thread; yields it (``.config.ports``)."""
+def running_vehicle(parameters=None, **config):
+    """A :class:`SimulatedVehicle` running on a thread; yields it (``.config.ports``).
+    ``parameters``: PX4 parameters set on it before it starts (name -> value)."""
     config.setdefault("instance", free_instance(first=20))
     config.setdefault("vehicle", X500)
-    vehicle = SimulatedVehicle(SimVehicleConfig(**config)).start()
+    vehicle = SimulatedVehicle(SimVehicleConfig(**config))
+    for name, value in (parameters or {}).items():
+        vehicle.table.set(name, value)
+    vehicle.start()
     try:
         yield vehicle
     finally:

@@ -73,14 +73,19 @@ def gains_parameters(path: Path, vehicle: VehicleProfile, clamp: bool,
     enforced on the vehicle profile); out of PX4's ranges refused without ``clamp`` (the
     error lists every value and says to use --clamp)."""
     from rcac_companion.gains import load_gains
-    from rcac_companion.px4_mapping import Mapping, gains_to_px4, with_phase_margin
+    from rcac_companion.px4_mapping import (
+        Mapping,
+        gains_to_px4,
+        sign_warnings,
+        with_phase_margin,
+    )
 
     gains = load_gains(path)
     mapped = with_phase_margin(gains_to_px4(gains.values, vehicle, Mapping.parse(mapping), xy,
                                             clamp=clamp),
                                vehicle, None, min_phase_margin_deg)
     return ParameterSource("gains", f"learned ({path.name})", dict(mapped.values), path,
-                           mapped.report())
+                           mapped.report() + sign_warnings(mapped))
 
 
 def named_parameters(name: str, vehicle: VehicleProfile) -> ParameterSource:
