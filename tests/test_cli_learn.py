@@ -1,9 +1,12 @@
 """`rcac-companion learn` end to end, in-process through main(argv) and once as a console
 script."""
 
+import importlib.metadata
 import json
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -88,9 +91,16 @@ def test_bad_input_is_one_line_nonzero_and_writes_nothing(tmp_path, capsys, argv
 
 @pytest.mark.slow
 def test_console_script_runs(tmp_path):
-    exe = shutil.which("rcac-companion")
-    if exe is None:
-        pytest.skip("the rcac-companion console script is not installed (pip install -e .)")
+    """The script beside this interpreter (a venv's bin/ need not be on PATH), else on PATH;
+    skipped only when the package is not installed at all, a failure when it is installed
+    without its script."""
+    try:
+        importlib.metadata.distribution("rcac-companion")
+    except importlib.metadata.PackageNotFoundError:
+        pytest.skip("rcac-companion is not installed (pip install -e .): no console script")
+    beside = Path(sys.executable).with_name("rcac-companion")
+    exe = str(beside) if beside.is_file() else shutil.which("rcac-companion")
+    assert exe is not None, "rcac-companion is installed but its console script is missing"
     res = subprocess.run([exe, "learn", "--duration", "20", "--no-plots", "--json", "--out",
                           str(tmp_path / "g.toml")], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr

@@ -43,6 +43,7 @@ def test_frozen_gains_fly_the_mission_again(mission):
                       fixed_gains=run.gains)
     frozen = simulate(loop, 100.0)
     assert frozen.status == "ok", frozen.message
+    assert np.all(np.isfinite(run.gains))  # NaN == NaN in assert_array_equal
     np.testing.assert_array_equal(frozen.theta[-1], run.gains)  # really frozen
     learned, refly = run.rms_last(), frozen.rms_last()
     for axis in ("x", "y", "z"):
@@ -106,6 +107,8 @@ def test_progress_chunks_do_not_change_the_result():
     a run cut into 50 pieces (as `learn` does) equals one in a single piece, to the bit."""
     loop = ClosedLoop(load_mission("waypoint"), load_hyperparameters("default"), PAPER)
     one, many = simulate(loop, 100.0, chunks=1), simulate(loop, 100.0, chunks=50)
+    # assert_array_equal holds for NaN == NaN: a diverged pair would pass without this
+    assert one.status == many.status == "ok" and np.all(np.isfinite(one.gains))
     np.testing.assert_array_equal(one.gains, many.gains)
     np.testing.assert_array_equal(one.t, many.t)
     assert one.t[-1] == 100.0
@@ -114,17 +117,34 @@ def test_progress_chunks_do_not_change_the_result():
 def test_two_runs_give_identical_gains():
     loop = ClosedLoop(load_mission("helix"), load_hyperparameters("default"), PAPER)
     a, b = simulate(loop, 100.0), simulate(loop, 100.0)
+    # assert_array_equal holds for NaN == NaN: a diverged pair would pass without this
+    assert a.status == b.status == "ok"
+    assert np.all(np.isfinite(a.gains)) and np.all(np.isfinite(a.outputs))
     np.testing.assert_array_equal(a.gains, b.gains)
     np.testing.assert_array_equal(a.outputs, b.outputs)
 
 
-def test_rotation_stays_orthonormal_through_learning():
+def test_attitude_follows_the_body_rates_through_learning():
+    """Unit norm and an orthonormal R hold by construction (the integrators renormalize),
+    so they prove nothing on their own: the recorded attitude must also follow the recorded
+    body rates, q(t + dt) = q(t) exp(w dt / 2) with w the mean of the step's two rates (R' = R
+    [w]x), on a finite, undiverged run. Measured: at most 4e-5 rad per step (steps rotate
+    up to 0.14 rad); the limit is 2e-4 rad."""
+    from scipy.spatial.transform import Rotation
+
     run = learning_run("helix")
+    assert run.status == "ok", run.message
+    assert np.all(np.isfinite(run.state)) and np.all(np.isfinite(run.gains))
     q = run.state[:, 6:10]
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
-    for qi in q[:: len(q) // 10]:
-        r = np.array(quat_to_rotation(*qi)).reshape(3, 3)
-        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+    r = np.array(quat_to_rotation(*q[len(q) // 2])).reshape(3, 3)
+    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+    att = Rotation.from_quat(q[:, [1, 2, 3, 0]])  # scipy: scalar last
+    w_mean = 0.5 * (run.state[:-1, 10:13] + run.state[1:, 10:13])
+    step = Rotation.from_rotvec(w_mean * np.diff(run.t)[:, None])
+    miss = ((att[:-1] * step).inv() * att[1:]).magnitude()
+    assert np.all(np.isfinite(miss)) and miss.max() < 2e-4, miss.max()
+    assert att.magnitude().max() > 0.1  # the attitude really moved
 
 
 @pytest.mark.slow

@@ -19,8 +19,13 @@ from sim.environment import TargetEnvironment
 from sim.rotations import euler321_to_quat, quat_to_rotation
 from sim.vehicles import X500
 
-rotorpy = pytest.importorskip(
-    "rotorpy", reason="RotorPy is an optional extra: pip install -e '.[rotorpy]' (CI installs it)")
+
+def needs_rotorpy():
+    """Skip a test that flies RotorPy when the optional extra is absent (only those: the
+    frame conversions are this project's own code and always run)."""
+    return pytest.importorskip(
+        "rotorpy", reason="RotorPy is an optional extra: pip install -e '.[rotorpy]' (CI "
+        "installs it)")
 
 
 def test_frame_conversions_are_consistent():
@@ -36,6 +41,7 @@ def test_frame_conversions_are_consistent():
 
 
 def test_rotorpy_hovers_with_x500_numbers():
+    needs_rotorpy()
     from rotorpy.vehicles.multirotor import Multirotor
 
     r = X500.rotors
@@ -54,6 +60,7 @@ def test_the_papers_result_holds_in_rotorpy():
     """Helix on the x500 in RotorPy (20 s, scored after 10 s, one seed): degraded >= 1.5x the
     baseline; the learned gains, as PX4 parameters and with the paper's law, stable and
     within 1.3x."""
+    needs_rotorpy()
     from rcac_companion.rotorpy_target import fly_rotorpy
     from rcac_companion.validate import compare
 

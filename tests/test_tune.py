@@ -109,7 +109,7 @@ def leaderboard(result):
 
 @pytest.mark.slow
 def test_serial_processes_and_dask_give_identical_leaderboards(tmp_path):
-    distributed = pytest.importorskip("distributed", reason="dask.distributed not installed")
+    import distributed  # a declared test dependency (pyproject [test]): absent is a failure
     space = small_space(tmp_path)
     kw = dict(missions=["waypoint", "helix"], method="random", budget=12, objective="source")
     serial = search(space, executor=Executor(1), out_dir=tmp_path / "s", **kw)
