@@ -30,8 +30,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rcac_companion.hyperparameters import load_hyperparameters  # noqa: E402
-from rcac_companion.learn import (  # noqa: E402
+from rcac_companion.learning.hyperparameters import load_hyperparameters  # noqa: E402
+from rcac_companion.learning.learn import (  # noqa: E402
     ClosedLoop,
     gains_of_state,
     simulate,
@@ -42,9 +42,9 @@ from sim.vehicles import PAPER  # noqa: E402
 
 FIRST_RUN = (
     "import time; t = time.perf_counter();"
-    "from rcac_companion.learn import ClosedLoop, simulate;"
+    "from rcac_companion.learning.learn import ClosedLoop, simulate;"
     "from rcac_companion.missions import load_mission;"
-    "from rcac_companion.hyperparameters import load_hyperparameters;"
+    "from rcac_companion.learning.hyperparameters import load_hyperparameters;"
     "from sim.vehicles import PAPER;"
     "loop = ClosedLoop(load_mission('helix'), load_hyperparameters('default'), PAPER);"
     "r = simulate(loop, 100.0);"

@@ -83,8 +83,8 @@ def cli_seconds(args: list[str], repeat: int, env: dict) -> float:
 
 
 def split_seconds(path: Path, out: Path, repeat: int) -> dict:
-    from rcac_companion.records.flight_log import read_flight_log
     from rcac_companion.records.metrics import flight_metrics
+    from rcac_companion.records.read_log import read_flight_log
     from rcac_companion.records.replay_plots import write_replay_plots
 
     best = {"read_s": math.inf, "metrics_s": math.inf, "plots_s": math.inf}

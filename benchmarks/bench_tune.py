@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rcac_companion.tune import Executor, default_space_path, search  # noqa: E402
+from rcac_companion.tuning.search import Executor, default_space_path, search  # noqa: E402
 
 MISSIONS = ["waypoint", "helix"]
 
@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     # warm the compile cache so that no variant pays the first compile
     timed_search(Executor(1), "random", 2)
     if args.compare_budget is None:
-        from rcac_companion.tune import grid_points, load_space
+        from rcac_companion.tuning.search import grid_points, load_space
 
         args.compare_budget = len(grid_points(load_space(default_space_path())))
     if not args.skip_speed:

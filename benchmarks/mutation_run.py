@@ -93,29 +93,48 @@ SUBSETS = {
                  "test_px4_autopilot.py", "test_target_plant.py", "test_pinned_defaults.py"],
 }
 MODULE_OF = {
-    "rcac_companion/rcac.py": "rcac", "rcac_companion/controller.py": "controller",
-    "rcac_companion/learn.py": "learn", "rcac_companion/px4_mapping.py": "px4_mapping",
+    "rcac_companion/learning/rcac.py": "rcac",
+    "rcac_companion/learning/controller.py": "controller",
+    "rcac_companion/learning/learn.py": "learn",
+    "rcac_companion/transfer/px4_mapping.py": "px4_mapping",
     "sim/px4_autopilot.py": "px4_autopilot", "sim/target_plant.py": "target_plant",
     "rcac_companion/records/metrics.py": "metrics",
-    "rcac_companion/loop_margins.py": "loop_margins",
+    "rcac_companion/transfer/loop_margins.py": "loop_margins",
     "sim/px4_parameters.py": "px4_data", "sim/vehicle_profiles/x500.toml": "px4_data",
 }
-# numba kernels (cache file stems) that compile a module's kernels in
-NUMBA_STEMS = {
-    "rcac": ("rcac", "learn"), "controller": ("controller", "learn", "transfer"),
-    "learn": ("learn",), "px4_autopilot": ("px4_autopilot", "transfer", "vehicle_model"),
-    "target_plant": ("target_plant", "transfer", "vehicle_model"),
+# where the modules were before the layout by stage (issue 11), for --rev of older trees
+BEFORE_LAYOUT = {
+    "rcac_companion/learning/rcac.py": "rcac_companion/rcac.py",
+    "rcac_companion/learning/controller.py": "rcac_companion/controller.py",
+    "rcac_companion/learning/learn.py": "rcac_companion/learn.py",
+    "rcac_companion/transfer/px4_mapping.py": "rcac_companion/px4_mapping.py",
+    "rcac_companion/transfer/loop_margins.py": "rcac_companion/loop_margins.py",
 }
+# numba kernels (cache file stems) that compile a module's kernels in ("transfer" is the
+# target flight's name before the layout, "target" after)
+NUMBA_STEMS = {
+    "rcac": ("rcac", "learn"), "controller": ("controller", "learn", "transfer", "target"),
+    "learn": ("learn",),
+    "px4_autopilot": ("px4_autopilot", "transfer", "target", "vehicle_model"),
+    "target_plant": ("target_plant", "transfer", "target", "vehicle_model"),
+}
+
+
+def source_path(exists, path: str) -> str:
+    """``path`` as the tree at hand has it: the pre-layout path when ``exists(path)`` is
+    false and the module had one."""
+    return path if exists(path) or path not in BEFORE_LAYOUT else BEFORE_LAYOUT[path]
 
 
 def _m(ident, path, description, *edits, equivalent=""):
     return Mutant(ident, path, description, tuple(edits), equivalent)
 
 
-RC, CT, LN = "rcac_companion/rcac.py", "rcac_companion/controller.py", "rcac_companion/learn.py"
-MP, AP = "rcac_companion/px4_mapping.py", "sim/px4_autopilot.py"
+RC, CT, LN = ("rcac_companion/learning/rcac.py", "rcac_companion/learning/controller.py",
+              "rcac_companion/learning/learn.py")
+MP, AP = "rcac_companion/transfer/px4_mapping.py", "sim/px4_autopilot.py"
 TP, MT = "sim/target_plant.py", "rcac_companion/records/metrics.py"
-LM, PP, X5 = "rcac_companion/loop_margins.py", "sim/px4_parameters.py", \
+LM, PP, X5 = "rcac_companion/transfer/loop_margins.py", "sim/px4_parameters.py", \
     "sim/vehicle_profiles/x500.toml"
 
 # 20 of the 38 control defaults x 1.3 (issue 10's example set first)
@@ -639,12 +658,8 @@ def _pytest(tree: Path, files: list[str], timeout_s: float) -> tuple[str, str, f
 
 
 def _stems(tree: Path, stems) -> list[Path]:
-    out = []
-    for d in (tree / "rcac_companion" / "__pycache__", tree / "sim" / "__pycache__"):
-        if d.is_dir():
-            out += [p for p in d.iterdir() if p.suffix in (".nbi", ".nbc")
-                    and p.name.split(".", 1)[0] in stems]
-    return out
+    return [p for pkg in ("rcac_companion", "sim") for p in (tree / pkg).rglob("*.nb[ic]")
+            if p.parent.name == "__pycache__" and p.name.split(".", 1)[0] in stems]
 
 
 def _apply(text: str, mutant: Mutant) -> str:
@@ -658,15 +673,17 @@ def _apply(text: str, mutant: Mutant) -> str:
 
 
 def run_mutant(tree: Tree, mutant: Mutant, timeout_s: float, only_files=None) -> dict:
-    path = tree.root / mutant.path
+    path = tree.root / source_path(lambda p: (tree.root / p).exists(), mutant.path)
     original = path.read_bytes()
     stat = path.stat()
     module = MODULE_OF[mutant.path]
     stems = NUMBA_STEMS.get(module, ())
     cache = Path(tempfile.mkdtemp(prefix="nbcache-"))
     saved = _stems(tree.root, stems)
-    for p in saved:
-        shutil.copy2(p, cache / f"{p.parent.parent.name}__{p.name}")
+    kept = {}  # cache file -> its copy
+    for i, p in enumerate(saved):
+        kept[p] = cache / f"{i}_{p.name}"
+        shutil.copy2(p, kept[p])
     try:
         path.write_text(_apply(original.decode(), mutant))
         for p in _stems(tree.root, stems):
@@ -678,9 +695,8 @@ def run_mutant(tree: Tree, mutant: Mutant, timeout_s: float, only_files=None) ->
         os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))
         for p in _stems(tree.root, stems):
             p.unlink()
-        for p in cache.iterdir():
-            pkg, name = p.name.split("__", 1)
-            shutil.copy2(p, tree.root / pkg / "__pycache__" / name)
+        for p, copy in kept.items():
+            shutil.copy2(copy, p)
         shutil.rmtree(cache, ignore_errors=True)
     status = "survived" if outcome == "pass" else "killed"
     return {"id": mutant.ident, "module": module, "description": mutant.description,
@@ -723,9 +739,14 @@ def main(argv=None) -> int:
         mutants = [m for m in mutants if m.ident in wanted]
     src = Path(args.source)
     for m in mutants:  # every original matches exactly once
-        text = (subprocess.run(["git", "-C", str(src), "show", f"{args.rev}:{m.path}"],
-                               check=True, capture_output=True, text=True).stdout
-                if args.rev else (src / m.path).read_text())
+        if args.rev:
+            in_rev = source_path(lambda p: subprocess.run(
+                ["git", "-C", str(src), "cat-file", "-e", f"{args.rev}:{p}"],
+                capture_output=True).returncode == 0, m.path)
+            text = subprocess.run(["git", "-C", str(src), "show", f"{args.rev}:{in_rev}"],
+                                  check=True, capture_output=True, text=True).stdout
+        else:
+            text = (src / m.path).read_text()
         _apply(text, m)
     if args.list or args.check:
         for m in mutants:

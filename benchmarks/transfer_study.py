@@ -27,17 +27,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rcac_companion.gains import load_gains  # noqa: E402
-from rcac_companion.hyperparameters import load_hyperparameters  # noqa: E402
-from rcac_companion.learn import learn_gains  # noqa: E402
+from rcac_companion.learning.hyperparameters import load_hyperparameters  # noqa: E402
+from rcac_companion.learning.learn import learn_gains  # noqa: E402
 from rcac_companion.missions import load_mission  # noqa: E402
-from rcac_companion.px4_mapping import Mapping, gains_to_px4  # noqa: E402
-from rcac_companion.transfer import (  # noqa: E402
+from rcac_companion.transfer.px4_mapping import Mapping, gains_to_px4  # noqa: E402
+from rcac_companion.transfer.target import (  # noqa: E402
     ControllerKind,
     TargetController,
     TargetScenario,
     fly_target,
 )
-from rcac_companion.validate import baseline_parameters, compare  # noqa: E402
+from rcac_companion.transfer.validate import baseline_parameters, compare  # noqa: E402
 from sim.environment import TargetEnvironment  # noqa: E402
 from sim.sensors import SensorProfile  # noqa: E402
 from sim.vehicles import PAPER, X500  # noqa: E402
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     compare(sc, gains, seeds=5)
     out["validate_4x5_s"] = time.perf_counter() - t
     if args.rotorpy:
-        from rcac_companion.rotorpy_target import fly_rotorpy
+        from rcac_companion.transfer.rotorpy_target import fly_rotorpy
 
         env = TargetEnvironment(rate_loop_hz=250.0, attitude_loop_hz=250.0, position_loop_hz=50.0)
         rsc = TargetScenario(helix, X500, env, duration_s=20.0)

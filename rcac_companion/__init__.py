@@ -1,16 +1,22 @@
 """rcac-companion: learn multirotor P-PI gains with CT-RCAC and carry them to PX4.
 
-Modules, one idea each:
+The stages, one subpackage each, in the order a user meets them:
 
-- :mod:`rcac_companion.rcac`: the CT-RCAC update (any number of gains, any strictly proper G_f)
-- :mod:`rcac_companion.controller`: the paper's cascaded P-PI law and force-to-attitude
-- :mod:`rcac_companion.learn`: closed loop of the ideal model, the law and CT-RCAC; the fast
-  integrator and the scipy reference
-- :mod:`rcac_companion.missions`: mission files and reference trajectories
-- :mod:`rcac_companion.hyperparameters`: CT-RCAC hyperparameter files and presets
-- :mod:`rcac_companion.gains`: the 18-gain file format
-- :mod:`rcac_companion.learning_plots`: the paper's figure set
-- :mod:`rcac_companion.cli`: the ``rcac-companion`` command
+- :mod:`rcac_companion.learning`: the CT-RCAC update, the paper's cascaded P-PI law, the
+  learning run of the ideal 12-dof model, hyperparameters, the paper's figures
+- :mod:`rcac_companion.transfer`: the realistic target flight, the PX4 mapping, validate,
+  predicting real PX4 flights
+- :mod:`rcac_companion.tuning`: the hyperparameter search
+- :mod:`rcac_companion.flight`: the companion app over MAVLink (MAVSDK): connect, upload
+  parameters, fly offboard
+- :mod:`rcac_companion.records`: flight recordings (MCAP), PX4 ULog reading, replay, reports,
+  the live Rerun view
+- :mod:`rcac_companion.cli`: the ``rcac-companion`` command, one module per command
+
+At the top only what every stage shares: :mod:`~rcac_companion.gains` (the 18-gain file),
+:mod:`~rcac_companion.missions`, :mod:`~rcac_companion.paths`, :mod:`~rcac_companion.errors`,
+and :mod:`~rcac_companion.progress`. The world the
+stages fly in (plant, vehicles, sensors, wind, the simulated MAVLink vehicle) is :mod:`sim`.
 """
 
 __version__ = "0.1.0"

@@ -37,9 +37,14 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from rcac_companion.controller import LOOPS
 from rcac_companion.errors import GainsFileError
 from sim.toml_fields import REQUIRED, Fields, read_toml
+
+LOOPS: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
+"""The six loops in the order used everywhere (gains files, arrays, plots)."""
+OUTER_LOOPS = LOOPS[:3]
+INNER_LOOPS = LOOPS[3:]
+GAIN_NAMES: tuple[str, ...] = ("k_p1", "k_p2", "k_i")
 
 FORMAT = "rcac-companion/gains/1"
 MAX_ABS_GAIN = 1e4

@@ -85,7 +85,7 @@ from sim.px4_telemetry import (
     quat_to_euler,
 )
 from sim.vehicle_model import VehicleModel
-from sim.vehicles import VehicleProfile
+from sim.vehicle_profile import VehicleProfile
 
 FRAME_S = 0.01
 MAX_LAG_S = 1.0  # wall seconds behind schedule before the clock is re-based (a suspend)
@@ -553,7 +553,7 @@ class SimulatedVehicle:
 def allocation_parameters(vehicle: VehicleProfile) -> dict[str, tuple[float, str]]:
     """The CA_* parameters of the vehicle's control allocation, as PX4 reports them (the
     profile's allocation, or its physical geometry and moment ratio if it gives none)."""
-    from sim.vehicles import Allocation
+    from sim.vehicle_profile import Allocation
 
     r = vehicle.rotors
     alloc = r.allocation or Allocation(tuple(r.positions_m),

@@ -24,7 +24,7 @@ from numba import njit
 
 from sim.rigid_body import normalize_quaternion, rigid_body_derivative_forced
 from sim.rotations import quat_to_rotation
-from sim.vehicles import VehicleProfile
+from sim.vehicle_profile import VehicleProfile
 
 ROTORS = 13
 # plant parameter vector. P_K: k [N/(rad/s)^2] (quadratic) or T_max [N] (linear); P_WMIN,

@@ -40,7 +40,7 @@ order. Layout (optional tables and keys marked):
     MPC_THR_HOVER = 0.60            # names and ranges of sim/px4_parameters.py
     SYS_AUTOSTART = 4001
 
-Checks on load (each a one-line :class:`sim.vehicles.VehicleError` naming the file and the
+Checks on load (each a one-line :class:`sim.vehicle_profile.VehicleError` naming the file and the
 key): UTF-8 TOML; no unknown key; types; finite numbers; positive mass, inertia, gravity,
 moment ratio, time constants, thrust constant and limits; limits ordered; one direction of
 +-1 per rotor; the keys of the chosen thrust model only; a geometry (physical and
@@ -57,7 +57,7 @@ import tomli_w
 
 from sim.px4_parameters import PX4_PARAMETERS
 from sim.toml_fields import REQUIRED, Fields, read_toml
-from sim.vehicles import (
+from sim.vehicle_profile import (
     STANDARD_GRAVITY_M_S2,
     THRUST_MODELS,
     Allocation,

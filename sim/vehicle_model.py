@@ -1,7 +1,7 @@
 """The simulated vehicle's physics: the target plant of ``validate`` flown by the PX4-like
 cascade, advanced frame by frame with a held setpoint, standing on a ground.
 
-This is the closed loop of :func:`rcac_companion.transfer.fly_target` (same plant, sensor
+This is the closed loop of :func:`rcac_companion.transfer.target.fly_target` (same plant, sensor
 noise, feedback delay, gyro filter, loop rates and seeded generator; see
 :mod:`sim.environment`) cut into frames, so that a caller can change the setpoint, the
 parameters and the arming state between frames, as the MAVLink endpoint does when messages
@@ -38,7 +38,7 @@ from sim.px4_autopilot import S_Q_SP, S_SIZE, S_THRUST, parameter_vector, px4_up
 from sim.px4_parameters import CONTROL_PARAMETERS
 from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, SensorNoise, biquad, perturb_quaternion
 from sim.target_plant import P_WMIN, plant_parameters, plant_step, rotor_command, rotor_wrench
-from sim.vehicles import VehicleProfile
+from sim.vehicle_profile import VehicleProfile
 from sim.wind import WindStream
 
 # counters (int64): physics step k, rate tick, next noise row, ground contact steps

@@ -14,8 +14,8 @@ SHARED_ULOG = Path(__file__).resolve().parents[2] / "shared" / "data" / "ulog"
 def learning_run(mission: str, preset: str = "default", duration_s: float = 100.0,
                  integrator: str = "dopri5", record_stages: bool = False):
     """A cached learning run (the same inputs always give the same run)."""
-    from rcac_companion.hyperparameters import load_hyperparameters
-    from rcac_companion.learn import ClosedLoop, simulate
+    from rcac_companion.learning.hyperparameters import load_hyperparameters
+    from rcac_companion.learning.learn import ClosedLoop, simulate
     from rcac_companion.missions import load_mission
     from sim.vehicles import PAPER
 

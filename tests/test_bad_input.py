@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from conftest import learning_run
-from rcac_companion import cli
+from rcac_companion.cli import common as cli
 from rcac_companion.cli import main
 from rcac_companion.errors import DivergedError, GainsFileError, HyperparameterError, RcacError
 from rcac_companion.gains import MAX_ABS_GAIN, GainSet, load_gains, save_gains
-from rcac_companion.hyperparameters import load_hyperparameters, preset_path
+from rcac_companion.learning.hyperparameters import load_hyperparameters, preset_path
 
 NOT_UTF8 = b'name = "caf\xe9"\n'  # Latin-1, as an editor on another system might save it
 
@@ -87,7 +87,7 @@ def tiny_space(tmp_path):
 
 
 def test_search_refuses_bad_seeds_and_writes_nothing(tmp_path):
-    from rcac_companion.tune import Executor, search
+    from rcac_companion.tuning.search import Executor, search
 
     for seed in (-1, 2**32, 1.5, True):
         with pytest.raises(RcacError, match="seed must be a whole number from 0 to 4294967295"):
@@ -98,7 +98,7 @@ def test_search_refuses_bad_seeds_and_writes_nothing(tmp_path):
 
 def test_a_search_that_fails_before_any_point_leaves_nothing_to_resume(tmp_path):
     """The corrected command must not be told to pass --resume (issue 10)."""
-    from rcac_companion.tune import Executor, search
+    from rcac_companion.tuning.search import Executor, search
 
     class Broken(Executor):
         def map_chunks(self, task, chunks):
@@ -128,7 +128,7 @@ def test_an_unreadable_search_json_is_one_line(tmp_path, capsys):
 @pytest.fixture
 def no_learning(monkeypatch):
     """Fail the test if a learning run starts: refusals must come before the work."""
-    import rcac_companion.learn as learn
+    import rcac_companion.learning.learn as learn
 
     def refuse(*args, **kwargs):
         raise AssertionError("the learning run started")
@@ -154,7 +154,7 @@ def test_steps_that_would_run_for_hours_are_refused(tmp_path, logs_tmp, capsys, 
 
 
 def test_simulate_refuses_too_many_rk4_steps_at_once():
-    from rcac_companion.learn import MAX_RK4_STEPS, ClosedLoop, simulate
+    from rcac_companion.learning.learn import MAX_RK4_STEPS, ClosedLoop, simulate
     from rcac_companion.missions import load_mission
     from sim.vehicles import PAPER
 
@@ -167,7 +167,7 @@ def test_simulate_refuses_too_many_rk4_steps_at_once():
 
 
 def test_learn_help_states_the_step_limit(capsys):
-    from rcac_companion.learn import MAX_RK4_STEPS
+    from rcac_companion.learning.learn import MAX_RK4_STEPS
 
     assert main(["learn", "--help"]) == 0
     assert f"more than {MAX_RK4_STEPS:.0e} steps" in " ".join(capsys.readouterr().out.split())
@@ -298,12 +298,12 @@ def test_validate_delays_between_steps_or_huge_are_refused(tmp_path, logs_tmp, c
 @pytest.mark.parametrize("delay, step", [(0.0, 1e-3), (0.003, 1e-3), (0.007, 1e-3),
                                          (0.012, 4e-3), (1.0, 1e-3)])
 def test_whole_step_delays_pass(delay, step):
-    cli._check_delay(delay, step, "plant")  # 0.003 / 0.001 = 2.9999999999999996
+    cli.check_delay(delay, step, "plant")  # 0.003 / 0.001 = 2.9999999999999996
 
 
 def test_rotorpy_delay_resolution_is_its_control_tick():
     with pytest.raises(RcacError, match="rotorpy target's 4 ms steps .* give 0.008 or 0.012"):
-        cli._check_delay(0.010, 1.0 / 250.0, "rotorpy")
+        cli.check_delay(0.010, 1.0 / 250.0, "rotorpy")
 
 
 # ---------------------------------------------------------------- hyperparameter files
@@ -355,7 +355,7 @@ def test_hyperparameters_outside_their_sane_bounds_are_refused(tmp_path, name, o
                                                   r"5000 rad/s"),
 ])
 def test_search_spaces_whose_range_leaves_the_bounds_are_refused(tmp_path, dim, match):
-    from rcac_companion.tune import SpaceError, load_space
+    from rcac_companion.tuning.search import SpaceError, load_space
 
     p = tmp_path / "s.toml"
     p.write_text(f'base = "paper"\n[dimensions.a]\nloops = ["x"]\n{dim}\n')
@@ -380,7 +380,7 @@ def test_a_grid_too_large_to_list_is_refused_without_a_budget(tmp_path, capsys):
 
 
 def test_a_large_grid_with_a_budget_lists_only_its_first_points(tmp_path):
-    from rcac_companion.tune import grid_points, load_space
+    from rcac_companion.tuning.search import grid_points, load_space
 
     pts = grid_points(load_space(huge_grid(tmp_path)), 3)
     assert len(pts) == 3 and pts[0]["d4"] == pytest.approx(1e3) and pts[1]["d4"] > 1.1e3
@@ -388,7 +388,7 @@ def test_a_large_grid_with_a_budget_lists_only_its_first_points(tmp_path):
 
 
 def test_too_many_levels_in_one_dimension_are_refused(tmp_path):
-    from rcac_companion.tune import SpaceError, load_space
+    from rcac_companion.tuning.search import SpaceError, load_space
 
     with pytest.raises(SpaceError, match=r"\[d0\]: points: at most 1000, found 1001"):
         load_space(huge_grid(tmp_path, points=1001))
@@ -436,7 +436,8 @@ def test_cli_numbers_have_upper_bounds(tmp_path, logs_tmp, capsys, no_learning, 
 
 def test_cli_bounds_agree_with_the_libraries():
     """The CLI states its bounds without importing the heavy modules: they must not drift."""
-    from rcac_companion import transfer, tune
+    from rcac_companion.transfer import target as transfer
+    from rcac_companion.tuning import search as tune
 
     assert cli.MAX_FLIGHT_S == transfer.MAX_FLIGHT_S
     assert cli.MAX_SEED == tune.MAX_SEED == 2**32 - 1
@@ -451,7 +452,7 @@ def test_cli_bounds_agree_with_the_libraries():
 ])
 def test_reference_integrator_stops_a_diverging_law_fast(setup, match):
     """A broken law once ran solve_ivp for 10 CPU-minutes into 6.4 GB: it must fail fast."""
-    from rcac_companion.learn import ClosedLoop, simulate_reference
+    from rcac_companion.learning.learn import ClosedLoop, simulate_reference
     from rcac_companion.missions import load_mission
     from sim.vehicles import PAPER
 
@@ -469,7 +470,11 @@ def test_reference_integrator_stops_a_diverging_law_fast(setup, match):
 @pytest.mark.timeout(60)
 def test_reference_integrator_has_an_evaluation_budget():
     """A law that neither converges nor leaves the bounds is stopped by the budget."""
-    from rcac_companion.learn import REFERENCE_MAX_EVALUATIONS, ClosedLoop, simulate_reference
+    from rcac_companion.learning.learn import (
+        REFERENCE_MAX_EVALUATIONS,
+        ClosedLoop,
+        simulate_reference,
+    )
     from rcac_companion.missions import load_mission
     from sim.vehicles import PAPER
 

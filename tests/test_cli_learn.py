@@ -56,7 +56,7 @@ def test_paper_preset_by_name(tmp_path, capsys):
 
 
 def bad_filter_file(tmp_path):
-    from rcac_companion.hyperparameters import preset_path
+    from rcac_companion.learning.hyperparameters import preset_path
 
     text = preset_path("default").read_text().replace(
         "gf_num = [1.0]\ngf_den = [1.0, 2.0]", "gf_num = [1.0, 0.0]\ngf_den = [1.0, 2.0]", 1)

@@ -8,7 +8,7 @@ import pytest
 from conftest import learning_run
 from rcac_companion.cli import main
 from rcac_companion.gains import GainSet, save_gains
-from rcac_companion.px4_mapping import read_qgc_params
+from rcac_companion.transfer.px4_mapping import read_qgc_params
 
 
 @pytest.fixture
@@ -82,10 +82,10 @@ def test_params_export_refuses_out_of_range_then_clamps_with_report(gains_file, 
 
 
 def test_learned_ppi_flies_the_law_the_gains_were_learned_with(tmp_path):
-    from rcac_companion.controller import ThrustMode
+    from rcac_companion.learning.controller import ThrustMode
     from rcac_companion.missions import load_mission
-    from rcac_companion.transfer import TargetScenario
-    from rcac_companion.validate import build_controllers
+    from rcac_companion.transfer.target import TargetScenario
+    from rcac_companion.transfer.validate import build_controllers
     from sim.vehicles import X500
 
     gains = GainSet(learning_run("helix").gains, {"hyperparameters": {"controller": {
@@ -114,7 +114,7 @@ def test_params_export_writes_both_files_or_neither(gains_file, tmp_path, monkey
         raise OSError(28, "No space left on device")
 
     prefix = tmp_path / "p" / "x500"
-    monkeypatch.setattr("rcac_companion.px4_mapping.write_qgc_params", broken)
+    monkeypatch.setattr("rcac_companion.transfer.px4_mapping.write_qgc_params", broken)
     assert cli_module.main(["params", "export", str(gains_file), "--clamp", "--out",
                             str(prefix)]) == 1
     assert list((tmp_path / "p").glob("*")) == []  # neither file, no temporary left

@@ -7,7 +7,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rcac_companion.controller import ControllerOptions, ThrustMode, force_to_attitude, ppi_loop
+from rcac_companion.learning.controller import (
+    ControllerOptions,
+    ThrustMode,
+    force_to_attitude,
+    ppi_loop,
+)
 from sim.rotations import euler321_to_quat, quat_to_rotation
 
 INF = math.inf

@@ -15,7 +15,7 @@ import pytest
 from conftest import learning_run
 from rcac_companion.cli import main
 from rcac_companion.gains import GainSet, save_gains
-from rcac_companion.px4_mapping import Mapping, gains_to_px4, with_phase_margin
+from rcac_companion.transfer.px4_mapping import Mapping, gains_to_px4, with_phase_margin
 from sim.px4_commander import Mode
 from sim.px4_parameters import GAIN_PARAMETERS, px4_defaults
 from sim.vehicles import X500
@@ -56,8 +56,8 @@ def wait_until(cond, timeout_s):
 def validate_prediction(gains, seeds=3, feedforward=False):
     """validate's horizontal RMS for learned_px4 (and baseline, degraded) on the x500."""
     from rcac_companion.missions import load_mission
-    from rcac_companion.transfer import TargetScenario
-    from rcac_companion.validate import compare
+    from rcac_companion.transfer.target import TargetScenario
+    from rcac_companion.transfer.validate import compare
 
     scenario = TargetScenario(load_mission("helix"), X500, duration_s=60.0, settle_s=10.0,
                               feedforward=feedforward)
@@ -324,7 +324,7 @@ def test_params_diff_upload_restore_round_trip(tmp_path, capsys, logs_tmp):
         assert np.isclose(v.table["MPC_XY_P"], 0.95)
         every = tmp_path / "all.params"
         assert main(["params", "backup", "--all", "--connect", url, "--out", str(every)]) == 0
-        from rcac_companion.px4_mapping import read_qgc_params_typed
+        from rcac_companion.transfer.px4_mapping import read_qgc_params_typed
 
         values, types = read_qgc_params_typed(every)
         assert len(values) == len(v.table) and types["SYS_AUTOSTART"] == "INT32"

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from conftest import learning_run
-from rcac_companion.controller import LOOPS
-from rcac_companion.hyperparameters import load_hyperparameters
-from rcac_companion.learn import (
+from rcac_companion.gains import LOOPS
+from rcac_companion.learning.hyperparameters import load_hyperparameters
+from rcac_companion.learning.learn import (
     STAGE_SIZE,
     ClosedLoop,
     gains_of_state,

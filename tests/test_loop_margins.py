@@ -8,8 +8,13 @@ import numpy as np
 import pytest
 
 from conftest import learning_run
-from rcac_companion.loop_margins import _margins, axis_margins, enforce_phase_margin, margins
-from rcac_companion.px4_mapping import gains_to_px4, with_phase_margin
+from rcac_companion.transfer.loop_margins import (
+    _margins,
+    axis_margins,
+    enforce_phase_margin,
+    margins,
+)
+from rcac_companion.transfer.px4_mapping import gains_to_px4, with_phase_margin
 from sim.environment import ENVIRONMENTS, TargetEnvironment
 from sim.px4_parameters import px4_defaults
 from sim.sensors import SensorProfile
@@ -80,7 +85,7 @@ def test_the_ringing_frequency_is_the_loops_crossover(tmp_path):
     """The nonlinear target flown with the learned_sih parameters rings where the linear
     attitude loop crosses over (real PX4 rang at 1.29-1.31 Hz)."""
     from rcac_companion.missions import load_mission
-    from rcac_companion.transfer import (
+    from rcac_companion.transfer.target import (
         ControllerKind,
         TargetController,
         TargetScenario,

@@ -14,9 +14,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import learning_run
-from rcac_companion.controller import ControllerOptions
-from rcac_companion.hyperparameters import load_hyperparameters
-from rcac_companion.learn import (
+from rcac_companion.learning.controller import ControllerOptions
+from rcac_companion.learning.hyperparameters import load_hyperparameters
+from rcac_companion.learning.learn import (
     INTEG,
     OUT_EULER,
     OUT_EULER_REF,

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from rcac_companion.loop_margins import MIN_PHASE_MARGIN_DEG, LoopMargins, axis_margins
+from rcac_companion.transfer.loop_margins import MIN_PHASE_MARGIN_DEG, LoopMargins, axis_margins
 from sim.environment import TargetEnvironment
 from sim.px4_parameters import px4_defaults
 from sim.vehicles import X500

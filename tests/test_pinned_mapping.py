@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from rcac_companion.errors import RcacError
-from rcac_companion.px4_mapping import (
+from rcac_companion.transfer.px4_mapping import (
     Mapping,
     gains_to_px4,
     px4_to_gains,

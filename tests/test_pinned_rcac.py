@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from rcac_companion.rcac import CTRCAC
+from rcac_companion.learning.rcac import CTRCAC
 
 
 def test_cost_is_the_weighted_integral_of_the_retrospective_error():

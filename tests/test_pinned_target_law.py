@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rcac_companion.controller import (
+from rcac_companion.learning.controller import (
     M_INT,
     M_PITCH_D,
     M_ROLL_D,

@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from rcac_companion.missions import load_mission
-from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
+from rcac_companion.transfer.target import (
+    ControllerKind,
+    TargetController,
+    TargetScenario,
+    fly_target,
+)
 from sim.px4_autopilot import (
     G,
     acceleration_to_thrust,

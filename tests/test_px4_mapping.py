@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rcac_companion.errors import RcacError
-from rcac_companion.px4_mapping import (
+from rcac_companion.transfer.px4_mapping import (
     Mapping,
     ParameterRangeError,
     gains_to_px4,

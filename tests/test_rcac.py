@@ -5,7 +5,7 @@ import pytest
 import scipy.signal
 from scipy.integrate import solve_ivp
 
-from rcac_companion.rcac import CTRCAC, NotStrictlyProperError, realize_filter
+from rcac_companion.learning.rcac import CTRCAC, NotStrictlyProperError, realize_filter
 
 
 def signals(t, n):

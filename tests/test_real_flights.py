@@ -13,7 +13,7 @@ import pytest
 
 from rcac_companion.cli import main
 from rcac_companion.missions import load_mission, sampled_mission
-from rcac_companion.records.flight_log import read_flight_log
+from rcac_companion.records.read_log import read_flight_log
 from sim.environment import TargetEnvironment
 from sim.sensors import AxisEstimatorError, EstimatorError, SensorNoise, SensorProfile
 
@@ -40,7 +40,12 @@ def test_sampled_mission_holds_the_last_sample_at_or_before_t():
 def test_sampled_helix_flies_as_the_helix_itself():
     """The helix mission and the same helix as a 50 Hz setpoint stream give the same flight
     (within the 20 ms hold)."""
-    from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
+    from rcac_companion.transfer.target import (
+        ControllerKind,
+        TargetController,
+        TargetScenario,
+        fly_target,
+    )
     from sim.px4_parameters import px4_defaults
     from sim.vehicles import X500
 
@@ -106,7 +111,12 @@ def test_no_estimator_error_keeps_validate_bit_identical():
 
 def test_command_delay_adds_the_lag_of_the_delay():
     """A pure delay d on a ramp of speed v adds v d of tracking error (closed form)."""
-    from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
+    from rcac_companion.transfer.target import (
+        ControllerKind,
+        TargetController,
+        TargetScenario,
+        fly_target,
+    )
     from sim.px4_parameters import px4_defaults
     from sim.vehicles import X500
 
@@ -175,7 +185,7 @@ def test_validate_against_refuses_a_file_without_a_mission(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def sih_predictions():
     """Every real flight predicted on sih-quadx in the px4-gps environment, both ways."""
-    from rcac_companion.real_flights import compare_flights
+    from rcac_companion.transfer.real_flights import compare_flights
     from sim.environment import ENVIRONMENTS
     from sim.vehicles import SIH_QUADX
 
@@ -202,8 +212,8 @@ def test_real_px4_predicted_per_flight_and_as_ratios(sih_predictions):
 def test_real_px4_ringing_predicted_and_explained(sih_predictions):
     """learned_sih rang in roll (std 11-13 deg), the other sets did not (under 2 deg): the
     model rings where and only where PX4 did, and the margin check names it."""
-    from rcac_companion.loop_margins import axis_margins
-    from rcac_companion.real_flights import load_real_flight
+    from rcac_companion.transfer.loop_margins import axis_margins
+    from rcac_companion.transfer.real_flights import load_real_flight
     from sim.environment import ENVIRONMENTS
     from sim.vehicles import SIH_QUADX
 

@@ -118,7 +118,12 @@ def test_a_simulated_validate_flight_replays_to_its_own_metrics(tmp_path, capsys
     """record_target_run of a real fly_target run: replay gives TargetRun.metrics() (a plain
     mean over a uniform 100 Hz record; the time weighting agrees on uniform samples)."""
     from rcac_companion.missions import load_mission
-    from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
+    from rcac_companion.transfer.target import (
+        ControllerKind,
+        TargetController,
+        TargetScenario,
+        fly_target,
+    )
     from sim.px4_parameters import px4_defaults
     from sim.vehicles import X500
 

@@ -12,8 +12,8 @@ import pytest
 
 from conftest import SHARED_ULOG
 from rcac_companion.cli import main
-from rcac_companion.records.flight_log import read_flight_log
 from rcac_companion.records.metrics import flight_metrics
+from rcac_companion.records.read_log import read_flight_log
 
 # -- a ULog writer for fixtures (format: docs.px4.io dev_log/ulog_file_format) -----------------
 

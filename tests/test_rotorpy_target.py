@@ -8,13 +8,13 @@ import pytest
 from conftest import learning_run
 from rcac_companion.gains import GainSet
 from rcac_companion.missions import load_mission
-from rcac_companion.rotorpy_target import (
+from rcac_companion.transfer.rotorpy_target import (
     ned_to_rotorpy,
     quat_ned_to_rotorpy,
     quat_rotorpy_to_ned,
     rotorpy_params,
 )
-from rcac_companion.transfer import TargetScenario
+from rcac_companion.transfer.target import TargetScenario
 from sim.environment import TargetEnvironment
 from sim.rotations import euler321_to_quat, quat_to_rotation
 from sim.vehicles import X500
@@ -61,8 +61,8 @@ def test_the_papers_result_holds_in_rotorpy():
     baseline; the learned gains, as PX4 parameters and with the paper's law, stable and
     within 1.3x."""
     needs_rotorpy()
-    from rcac_companion.rotorpy_target import fly_rotorpy
-    from rcac_companion.validate import compare
+    from rcac_companion.transfer.rotorpy_target import fly_rotorpy
+    from rcac_companion.transfer.validate import compare
 
     env = TargetEnvironment(rate_loop_hz=250.0, attitude_loop_hz=250.0, position_loop_hz=50.0)
     scenario = TargetScenario(load_mission("helix"), X500, env, duration_s=20.0)

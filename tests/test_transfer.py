@@ -6,8 +6,13 @@ import pytest
 from conftest import learning_run
 from rcac_companion.gains import GainSet
 from rcac_companion.missions import load_mission
-from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
-from rcac_companion.validate import compare
+from rcac_companion.transfer.target import (
+    ControllerKind,
+    TargetController,
+    TargetScenario,
+    fly_target,
+)
+from rcac_companion.transfer.validate import compare
 from sim.vehicles import X500
 
 
@@ -74,7 +79,7 @@ def test_velocity_feedforward_removes_the_ramp_lag_of_the_baseline():
 
 
 def test_a_growing_oscillation_is_reported_unstable():
-    from rcac_companion.transfer import _growing_error
+    from rcac_companion.transfer.target import _growing_error
 
     t = np.linspace(0.0, 60.0, 6001)
     steady = np.c_[0.1 * np.sin(t), 0.1 * np.cos(t), 0 * t]
@@ -88,7 +93,7 @@ def test_a_growing_oscillation_is_reported_unstable():
 def test_learned_px4_holds_over_a_long_flight():
     """Regression for the D-term finding (docs/transfer.md): with PX4's default rate D the
     mapped roll loop grew an oscillation over 200 s; the mapping now sets D to its minimum."""
-    from rcac_companion.validate import build_controllers
+    from rcac_companion.transfer.validate import build_controllers
 
     sc = TargetScenario(load_mission("helix"), X500, duration_s=200.0)
     controllers, mapped = build_controllers(sc, GainSet(learning_run("helix").gains))

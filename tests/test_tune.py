@@ -12,7 +12,7 @@ import pytest
 
 from rcac_companion.cli import main
 from rcac_companion.errors import RcacError
-from rcac_companion.tune import (
+from rcac_companion.tuning.search import (
     Executor,
     SpaceError,
     Task,
@@ -93,7 +93,7 @@ def test_default_space_finds_hyperparameters_meeting_both_thresholds(tmp_path, c
     assert best["rms"]["helix"]["yaw"] <= 0.05
     # the written file is taken by learn and reproduces the score
     out = tmp_path / "g.toml"
-    from rcac_companion.tune import write_best
+    from rcac_companion.tuning.search import write_best
 
     hp_file = write_best(result, SPACE, tmp_path / "best.toml")
     assert main(["learn", "--mission", "waypoint", "--hyperparameters", str(hp_file), "--out",

@@ -14,7 +14,8 @@ import tomli_w
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rcac_companion.cli import _vehicle, main
+from rcac_companion.cli import main
+from rcac_companion.cli.common import vehicle_profile
 from rcac_companion.errors import RcacError
 from sim.target_plant import (
     P_DANG,
@@ -38,18 +39,8 @@ from sim.vehicle_files import (
     vehicle_to_toml,
     write_vehicle,
 )
-from sim.vehicles import (
-    PAPER,
-    SIH_QUADX,
-    VEHICLES,
-    X500,
-    Allocation,
-    Drag,
-    Rotors,
-    VehicleError,
-    VehicleProfile,
-    get_vehicle,
-)
+from sim.vehicle_profile import Allocation, Drag, Rotors, VehicleError, VehicleProfile
+from sim.vehicles import PAPER, SIH_QUADX, VEHICLES, X500, get_vehicle
 
 SIH_MD = Path(__file__).resolve().parents[2] / "shared" / "data" / "px4-sitl" / "sih_vehicle.md"
 CALM = np.zeros(3)
@@ -150,11 +141,11 @@ def test_get_vehicle_names_and_paths(tmp_path, monkeypatch):
 
 def test_the_cli_takes_a_name_or_a_path(tmp_path, capsys):
     path = write_vehicle(SIH_QUADX, tmp_path / "mine.toml")
-    assert _vehicle(str(path)) == SIH_QUADX and _vehicle("sih-quadx") is SIH_QUADX
+    assert vehicle_profile(str(path)) == SIH_QUADX and vehicle_profile("sih-quadx") is SIH_QUADX
     bad = tmp_path / "bad.toml"
     bad.write_text(path.read_text().replace("mass_kg = 1.0", "mass_kg = -1.0"))
     with pytest.raises(RcacError, match=r"bad\.toml: mass_kg: must be positive"):
-        _vehicle(str(bad))
+        vehicle_profile(str(bad))
     out = tmp_path / "g.toml"
     code = main(["learn", "--vehicle", str(bad), "--out", str(out), "--no-plots"])
     err = capsys.readouterr().err

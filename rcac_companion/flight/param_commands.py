@@ -76,7 +76,7 @@ async def backup(ap: Autopilot, names: list[str] | None, out: Path, vehicle: str
         types = {n: mav_type(n) for n in names}
     if not values:
         raise RcacError("the vehicle listed no parameters")
-    from rcac_companion.px4_mapping import write_qgc_params
+    from rcac_companion.transfer.px4_mapping import write_qgc_params
 
     out.parent.mkdir(parents=True, exist_ok=True)
     write_qgc_params(values, out, vehicle, "backup by rcac-companion params backup", types)

@@ -47,7 +47,7 @@ from rcac_companion.flight.parameters import (
     parameter_diff,
 )
 from sim.px4_parameters import GAIN_PARAMETERS, PX4_PARAMETERS, px4_defaults
-from sim.vehicles import VehicleProfile
+from sim.vehicle_profile import VehicleProfile
 
 LINK_LOSS_ACTIONS = {"land": 3, "hold": 1}
 PARAMETER_SETS = ("baseline", "degraded")
@@ -73,7 +73,7 @@ def gains_parameters(path: Path, vehicle: VehicleProfile, clamp: bool,
     enforced on the vehicle profile); out of PX4's ranges refused without ``clamp`` (the
     error lists every value and says to use --clamp)."""
     from rcac_companion.gains import load_gains
-    from rcac_companion.px4_mapping import (
+    from rcac_companion.transfer.px4_mapping import (
         Mapping,
         gains_to_px4,
         sign_warnings,
@@ -101,7 +101,7 @@ def named_parameters(name: str, vehicle: VehicleProfile) -> ParameterSource:
 
 def file_parameters(path: Path) -> ParameterSource:
     """A QGroundControl ``.params`` file, or the JSON ``params export`` writes."""
-    from rcac_companion.px4_mapping import read_qgc_params_typed
+    from rcac_companion.transfer.px4_mapping import read_qgc_params_typed
 
     if path.suffix == ".json":
         try:
@@ -130,7 +130,7 @@ async def check_airframe(params: VehicleParameters, vehicle: VehicleProfile) -> 
 
     import numpy as np
 
-    from sim.vehicles import Allocation
+    from sim.vehicle_profile import Allocation
 
     r = vehicle.rotors
     params.types.setdefault("CA_ROTOR_COUNT", "INT32")
@@ -169,8 +169,8 @@ async def check_airframe(params: VehicleParameters, vehicle: VehicleProfile) -> 
 
 def ringing_warnings(source: ParameterSource, vehicle: VehicleProfile) -> list[str]:
     """One line per axis whose attitude loop has less than 30 deg of phase margin with these
-    parameters on the vehicle profile (it would ring: rcac_companion.loop_margins)."""
-    from rcac_companion.loop_margins import margins
+    parameters on the vehicle profile (it would ring: rcac_companion.transfer.loop_margins)."""
+    from rcac_companion.transfer.loop_margins import margins
 
     if vehicle.rotors is None:
         return []
@@ -245,7 +245,7 @@ def flight_parameters(link_loss: str, start_altitude_m: float) -> dict[str, floa
 
 
 def write_backup(values: dict[str, float], path: Path, vehicle: str, comment: str) -> None:
-    from rcac_companion.px4_mapping import write_qgc_params
+    from rcac_companion.transfer.px4_mapping import write_qgc_params
 
     path.parent.mkdir(parents=True, exist_ok=True)
     write_qgc_params(values, path, vehicle, comment,

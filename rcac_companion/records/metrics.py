@@ -8,7 +8,7 @@ For a series ``e(t_i)`` the statistics over the selected samples S are
 
 with ``w_i`` the time each sample stands for: half the interval to each neighbour, the first
 and last samples taking their one interval in full (so on uniform samples every weight is
-equal and the RMS is the plain mean of :meth:`rcac_companion.transfer.TargetRun.metrics`),
+equal and the RMS is the plain mean of :meth:`rcac_companion.transfer.target.TargetRun.metrics`),
 and each half-interval capped at four median intervals (a logging dropout counts as missing
 time, not as the neighbours' values). Weights come from the whole series before any
 selection, so dropping samples (landed, NaN setpoint, outside the window) never stretches

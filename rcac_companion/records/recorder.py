@@ -35,7 +35,7 @@ from rcac_companion.errors import RcacError
 from rcac_companion.records import mcap_format as fmt
 
 if TYPE_CHECKING:
-    from rcac_companion.transfer import TargetRun
+    from rcac_companion.transfer.target import TargetRun
 
 Vector = Sequence[float] | np.ndarray  # three (or four, for a quaternion) floats
 
@@ -333,7 +333,8 @@ def _metadata_value(value) -> str:
 
 def record_target_run(run: TargetRun, path: Path, *, mission_name: str,
                       metadata: dict) -> Path:
-    """Record a simulated flight of ``validate`` (a :class:`rcac_companion.transfer.TargetRun`:
+    """Record a simulated flight of ``validate`` (a
+    :class:`rcac_companion.transfer.target.TargetRun`:
     true state at 100 Hz, NED, 3-2-1 Euler angles, thrust [N], torque [N m] FRD) in the flight
     recording format, with its tracking error and scoring window ``[settle_s, end]``, so that
     replay gives the RMS of ``run.metrics()``. An existing file of that name is replaced (a

@@ -21,8 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from rcac_companion.errors import RcacError
-from rcac_companion.records.flight_log import FlightLog, hold, read_flight_log
+from rcac_companion.records.flight_log import FlightLog, hold
 from rcac_companion.records.metrics import flight_metrics
+from rcac_companion.records.read_log import read_flight_log
 
 
 def flight_stem(path: Path) -> str:

@@ -14,8 +14,8 @@ import json
 from pathlib import Path
 
 from rcac_companion.errors import RcacError
-from rcac_companion.records.flight_log import read_flight_log
 from rcac_companion.records.metrics import flight_metrics
+from rcac_companion.records.read_log import read_flight_log
 from rcac_companion.records.replay import check_output_folder, flight_stem
 
 METRICS = ("x", "y", "z", "horizontal", "yaw", "thrust", "tau_x", "tau_y", "tau_z")

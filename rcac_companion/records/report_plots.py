@@ -1,5 +1,5 @@
 """The report's two bar charts, in the style of the paper's comparison figures (and of
-``validate``'s, rcac_companion/validation_plots.py): RMS of each position error component
+``validate``'s, rcac_companion/transfer/plots.py): RMS of each position error component
 and yaw; RMS of thrust and each torque component. A flight without a value gets "n/a" where
 its bar would be.
 

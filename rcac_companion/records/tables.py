@@ -2,7 +2,7 @@
 
 Position errors in cm, angles in mrad, rates in mrad/s; thrust and torque in their own unit
 (N and N m for our recordings, PX4's normalized [-1, 1] for ULog), as in
-rcac_companion/report_tables.py.
+rcac_companion/cli/tables.py.
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rcac_companion.controller import GAIN_NAMES, INNER_LOOPS, OUTER_LOOPS
-from rcac_companion.learn import Run
+from rcac_companion.gains import GAIN_NAMES, INNER_LOOPS, OUTER_LOOPS
+from rcac_companion.learning.learn import Run
 
 FIGURES = ("position", "euler", "thrust", "torque", "gains_outer", "gains_inner", "trajectory_3d")
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rcac_companion.validate import Comparison
+from rcac_companion.transfer.validate import Comparison
 
 COLORS = {"baseline": "tab:blue", "degraded": "tab:red", "learned_px4": "tab:green",
           "learned_ppi": "tab:purple"}

@@ -1,7 +1,4 @@
-"""The ``replay`` and ``report`` commands (argument definitions and runners).
-
-Only the standard library is imported here: the CLI builds every parser at start-up, and the
-readers, numpy and matplotlib load when a command runs.
+"""``rcac-companion replay``: one recorded flight (MCAP or PX4 ULog) scored, RMS and plots.
 """
 
 from __future__ import annotations
@@ -11,8 +8,8 @@ import json
 from pathlib import Path
 
 
-def add_records_commands(sub: argparse._SubParsersAction) -> None:
-    """Register ``replay`` and ``report`` on the CLI's subparsers."""
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``replay`` on the CLI's subparsers."""
     rp = sub.add_parser(
         "replay", help="score one recorded flight (MCAP recording or PX4 ULog): RMS, plots",
         description="Read a flight (our MCAP recording, also an unfinished .partial one, or a "
@@ -30,20 +27,6 @@ def add_records_commands(sub: argparse._SubParsersAction) -> None:
     rp.add_argument("--json", action="store_true", help="print the result as JSON")
     rp.set_defaults(func=cmd_replay)
 
-    rep = sub.add_parser(
-        "report", help="compare flights side by side: RMS table and bar charts",
-        description="Score several flights (MCAP or ULog) as replay does and compare the RMS "
-        "of each position component, yaw, thrust and each torque component in a table and "
-        "the paper's two bar charts.")
-    rep.add_argument("files", nargs="+", type=Path, help="flight logs (.mcap, .ulg)")
-    rep.add_argument("--labels", default=None, metavar="A,B,C",
-                     help="names of the flights, one per file (default: file names)")
-    rep.add_argument("--out", type=Path, default=None, metavar="DIR",
-                     help="folder for report.json and figures (default: logs/report)")
-    rep.add_argument("--no-plots", action="store_true", help="skip the figures")
-    rep.add_argument("--json", action="store_true", help="print the report as JSON")
-    rep.set_defaults(func=cmd_report)
-
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from rcac_companion.records.replay import replay
@@ -55,17 +38,4 @@ def cmd_replay(args: argparse.Namespace) -> int:
         from rcac_companion.records.tables import print_replay
 
         print_replay(result, result["out_dir"], len(result["plots"]))
-    return 0
-
-
-def cmd_report(args: argparse.Namespace) -> int:
-    from rcac_companion.records.report import report
-
-    doc = report(args.files, args.labels, args.out, plots=not args.no_plots)
-    if args.json:
-        print(json.dumps(doc, indent=2))
-    else:
-        from rcac_companion.records.tables import print_report
-
-        print_report(doc, doc["out_dir"], len(doc["plots"]))
     return 0

@@ -45,9 +45,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rcac_companion.controller import LOOPS
 from rcac_companion.errors import RcacError
-from rcac_companion.hyperparameters import (
+from rcac_companion.gains import LOOPS
+from rcac_companion.learning.hyperparameters import (
     Hyperparameters,
     LoopHyperparameters,
     load_hyperparameters,
@@ -179,8 +179,8 @@ def load_space(path: str | Path) -> SearchSpace:
 
 def _check_range(where: str, field: str, low: float, high: float, loops) -> None:
     """A dimension's whole range must give hyperparameters that a file could hold (the
-    sane bounds of :mod:`rcac_companion.hyperparameters`)."""
-    from rcac_companion.hyperparameters import MAX_POLE_RAD_S, WEIGHT_RANGE
+    sane bounds of :mod:`rcac_companion.learning.hyperparameters`)."""
+    from rcac_companion.learning.hyperparameters import MAX_POLE_RAD_S, WEIGHT_RANGE
 
     if field in ("r_theta", "r_z"):
         lo, hi = WEIGHT_RANGE
@@ -225,13 +225,13 @@ def _baseline_rms(mission_name: str) -> float:
     key = ("baseline", mission_name)
     if key not in _CACHE:
         from rcac_companion.missions import load_mission
-        from rcac_companion.transfer import (
+        from rcac_companion.transfer.target import (
             ControllerKind,
             TargetController,
             TargetScenario,
             fly_target,
         )
-        from rcac_companion.validate import baseline_parameters
+        from rcac_companion.transfer.validate import baseline_parameters
         from sim.vehicles import X500
 
         sc = TargetScenario(load_mission("helix"), X500, duration_s=60.0)
@@ -252,7 +252,7 @@ def _mission(name: str):
 
 def evaluate_point(task: Task, values: dict[str, float]) -> dict:
     """Score one point; never raises for a bad point (failures score inf with a reason)."""
-    from rcac_companion.learn import ClosedLoop, simulate
+    from rcac_companion.learning.learn import ClosedLoop, simulate
     from sim.vehicles import PAPER
 
     started = time.perf_counter()
@@ -293,9 +293,14 @@ class _Failed(Exception):
 
 def _transfer_score(gains: np.ndarray, mission_name: str) -> float:
     from rcac_companion.missions import load_mission
-    from rcac_companion.px4_mapping import gains_to_px4, with_phase_margin
-    from rcac_companion.transfer import ControllerKind, TargetController, TargetScenario, fly_target
-    from rcac_companion.validate import baseline_parameters
+    from rcac_companion.transfer.px4_mapping import gains_to_px4, with_phase_margin
+    from rcac_companion.transfer.target import (
+        ControllerKind,
+        TargetController,
+        TargetScenario,
+        fly_target,
+    )
+    from rcac_companion.transfer.validate import baseline_parameters
     from sim.vehicles import X500
 
     sc = TargetScenario(load_mission("helix"), X500, duration_s=60.0)

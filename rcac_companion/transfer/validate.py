@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcac_companion.gains import GainSet
-from rcac_companion.px4_mapping import (
+from rcac_companion.transfer.px4_mapping import (
     DEFAULT_PHASE_MARGIN_DEG,
     Mapping,
     Px4Mapping,
@@ -27,7 +27,7 @@ from rcac_companion.px4_mapping import (
     sign_warnings,
     with_phase_margin,
 )
-from rcac_companion.transfer import (
+from rcac_companion.transfer.target import (
     ControllerKind,
     TargetController,
     TargetRun,
@@ -115,7 +115,7 @@ def build_controllers(scenario: TargetScenario, gains: GainSet,
     """The four controllers of the comparison, and the mapping used for learned_px4 (with
     the attitude loops' phase margin enforced on the scenario's vehicle and environment)."""
     from rcac_companion.errors import GainsFileError
-    from rcac_companion.hyperparameters import HyperparameterError, controller_options
+    from rcac_companion.learning.hyperparameters import HyperparameterError, controller_options
 
     base = baseline_parameters(scenario)
     mapped = with_phase_margin(gains_to_px4(gains.values, scenario.vehicle, mapping, clamp=True),
@@ -141,8 +141,8 @@ def compare(scenario: TargetScenario, gains: GainSet, seeds: int = 5,
             min_phase_margin_deg: float = DEFAULT_PHASE_MARGIN_DEG) -> Comparison:
     """Fly the four controllers on ``scenario`` for seeds 0..seeds-1.
 
-    ``fly`` is the target: :func:`~rcac_companion.transfer.fly_target` (our plant) or
-    :func:`~rcac_companion.rotorpy_target.fly_rotorpy`."""
+    ``fly`` is the target: :func:`~rcac_companion.transfer.target.fly_target` (our plant) or
+    :func:`~rcac_companion.transfer.rotorpy_target.fly_rotorpy`."""
     controllers, mapped = build_controllers(scenario, gains, mapping, min_phase_margin_deg)
     seed_list = tuple(range(seeds))
     runs: dict[str, list[TargetRun]] = {label: [] for label in controllers}

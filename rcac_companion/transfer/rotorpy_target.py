@@ -21,10 +21,10 @@ import math
 
 import numpy as np
 
-from rcac_companion.controller import M_SIZE, ppi_update
 from rcac_companion.errors import RcacError
+from rcac_companion.learning.controller import M_SIZE, ppi_update
 from rcac_companion.missions import reference
-from rcac_companion.transfer import (
+from rcac_companion.transfer.target import (
     ControllerKind,
     TargetController,
     TargetRun,
@@ -35,7 +35,7 @@ from rcac_companion.transfer import (
 from sim.px4_autopilot import S_SIZE, px4_update
 from sim.rotations import quat_to_rotation, rotation_to_euler321
 from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, biquad, perturb_quaternion
-from sim.vehicles import VehicleProfile
+from sim.vehicle_profile import VehicleProfile
 
 ROTOR_DRAG_X500 = 8.06e-5  # Gazebo x500 rotorDragCoefficient [N/(rad/s * m/s)]
 

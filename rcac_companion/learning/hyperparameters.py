@@ -19,7 +19,7 @@ the origin (:data:`MAX_FILTER_ORDER`, :data:`MAX_POLE_RAD_S`; the paper's are 0.
 the adaptive step shrinks to about 3/|pole| (measured: a pole at 1e5 rad/s took 30,000
 recorded steps per second of run, so 3e6 steps and about 2.5 GB of record for 100 s).
 
-The ``[controller]`` table holds :class:`~rcac_companion.controller.ControllerOptions`.
+The ``[controller]`` table holds :class:`~rcac_companion.learning.controller.ControllerOptions`.
 
 Presets shipped with the package: ``default`` (meets the learning thresholds), ``paper``
 (the paper's table, p0 read as R_theta) and ``paper-literal`` (p0 read as P(0)).
@@ -33,13 +33,14 @@ from pathlib import Path
 
 import numpy as np
 
-from rcac_companion.controller import LOOPS, ControllerOptions, ThrustMode
 from rcac_companion.errors import HyperparameterError
+from rcac_companion.gains import LOOPS
+from rcac_companion.learning.controller import ControllerOptions, ThrustMode
 from sim.toml_fields import REQUIRED, Fields, read_toml
 
 __all__ = ["HyperparameterError", "Hyperparameters", "LoopHyperparameters", "PRESETS",
            "controller_options", "filter_arrays", "load_hyperparameters", "preset_path"]
-from rcac_companion.rcac import realize_filter
+from rcac_companion.learning.rcac import realize_filter
 
 PRESETS = ("default", "paper", "paper-literal")
 P0_READINGS = ("r_theta", "covariance")

@@ -5,14 +5,14 @@ For each real flight (a PX4 ULog, ``.ulg.gz``, or an ``.npz`` extract of one):
 
 1. **The flight**: the estimate (vehicle_local_position) and the setpoint sent
    (trajectory_setpoint, held onto the estimate's times), read by
-   :func:`rcac_companion.records.flight_log.read_flight_log`. The mission is found in the
+   :func:`rcac_companion.records.read_log.read_flight_log`. The mission is found in the
    setpoint stream: its start is the end of the longest stretch, while in Offboard, during
    which the setpoint did not move (the flights hold 5 s at the helix start); the score is the
    horizontal, x, y, z and yaw RMS of estimate minus setpoint over mission time
    [settle_s, settle_s + score_s] (10-60 s), time-weighted (:func:`records.metrics.error_stats`).
    Attitude: roll and pitch standard deviation, the largest tilt, roll- and pitch-rate RMS over
    the same window.
-2. **The prediction**: the target model (:func:`rcac_companion.transfer.fly_target`) hovering
+2. **The prediction**: the target model (:func:`rcac_companion.transfer.target.fly_target`) hovering
    at the hold's setpoint, flying the recorded setpoint stream from the start of the hold
    (:func:`rcac_companion.missions.sampled_mission`, position only, as the flights were flown),
    with the PX4 parameters the flight flew (the log's parameters at the start of the hold), on
@@ -168,8 +168,8 @@ def _attitude_figures(t, euler, rates, window) -> dict[str, float | None]:
 
 def load_real_flight(path: Path, settle_s: float = 10.0, score_s: float = 50.0) -> RealFlight:
     """Read a real flight and score it (see the module docstring)."""
-    from rcac_companion.records.flight_log import read_flight_log
     from rcac_companion.records.metrics import error_stats
+    from rcac_companion.records.read_log import read_flight_log
 
     path = Path(path)
     log = read_flight_log(path)
@@ -213,7 +213,7 @@ def predict(flight: RealFlight, vehicle, environment, seeds: int = 3,
     prediction); ``"recorded"``, the flight's own estimator error where its log has the
     simulator's truth (a hindcast: what the model does with the error the flight had)."""
     from rcac_companion.missions import sampled_mission
-    from rcac_companion.transfer import (
+    from rcac_companion.transfer.target import (
         ControllerKind,
         TargetController,
         TargetScenario,

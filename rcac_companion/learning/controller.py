@@ -30,12 +30,6 @@ from numba import njit
 
 from sim.rotations import euler321_rates, quat_to_rotation, rotation_to_euler321, wrap_pi
 
-LOOPS: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
-"""The six loops in the order used everywhere (gains files, arrays, plots)."""
-OUTER_LOOPS = LOOPS[:3]
-INNER_LOOPS = LOOPS[3:]
-GAIN_NAMES: tuple[str, ...] = ("k_p1", "k_p2", "k_i")
-
 
 class ThrustMode(Enum):
     """How the thrust magnitude follows from the desired force F_d."""

@@ -5,8 +5,8 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
-from rcac_companion.controller import LOOPS
-from rcac_companion.paper import PAPER_GAINS
+from rcac_companion.gains import LOOPS
+from rcac_companion.learning.paper import PAPER_GAINS
 
 
 def _fmt(v: float) -> str:
@@ -47,7 +47,7 @@ def print_validation(cmp, out_dir, n_plots: int) -> None:
     baseline. Position in cm, yaw in mrad, thrust in N, torque in mN m, to fit a terminal."""
     from rich import box
 
-    from rcac_companion.validate import METRICS
+    from rcac_companion.transfer.validate import METRICS
 
     console = Console()
     sc = cmp.scenario

@@ -26,7 +26,7 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
-from rcac_companion.controller import M_SIZE, ControllerOptions, ppi_update
+from rcac_companion.learning.controller import M_SIZE, ControllerOptions, ppi_update
 from rcac_companion.missions import Mission, reference
 from sim.environment import TargetEnvironment
 from sim.px4_autopilot import S_SIZE, parameter_vector, px4_update
@@ -47,7 +47,7 @@ from sim.target_plant import (
     rotor_command,
     rotor_wrench,
 )
-from sim.vehicles import VehicleProfile
+from sim.vehicle_profile import VehicleProfile
 from sim.wind import wind_series
 
 MAX_FLIGHT_S = 3600.0  # noise, wind and record of a flight are held in memory

@@ -3,14 +3,14 @@
 One run starts from rest at the origin with all 18 gains at zero (theta* = 0 while no data
 has been seen) and integrates the whole loop as one ODE: the gains are the algebraic
 minimizer theta* = -A^-1 beta of each loop's retrospective cost, computed from the state at
-every evaluation (see :mod:`rcac_companion.rcac`). With ``adapt=False`` the same loop flies
+every evaluation (see :mod:`rcac_companion.learning.rcac`). With ``adapt=False`` the same loop flies
 fixed gains and the CT-RCAC blocks are frozen.
 
 State vector (float64):
 
     [0:13]    rigid body (layout in :mod:`sim.rigid_body`)
     [13:19]   int(e_v) of the loops x, y, z, roll, pitch, yaw
-    [19:]     six CT-RCAC blocks (layout in :mod:`rcac_companion.rcac`), in loop order
+    [19:]     six CT-RCAC blocks (layout in :mod:`rcac_companion.learning.rcac`), in loop order
 
 The fast path is a compiled (numba) right-hand side under a compiled adaptive Dormand-Prince
 5(4) integrator (or, on request, fixed-step classic RK4); the reference path hands the same
@@ -28,8 +28,9 @@ from functools import cached_property
 import numpy as np
 from numba import njit
 
-from rcac_companion.controller import (
-    LOOPS,
+from rcac_companion.errors import DivergedError
+from rcac_companion.gains import LOOPS
+from rcac_companion.learning.controller import (
     OPT_GRAVITY_FF,
     OPT_MAX_THRUST,
     OPT_MAX_TILT,
@@ -39,14 +40,13 @@ from rcac_companion.controller import (
     force_to_attitude,
     ppi_loop,
 )
-from rcac_companion.errors import DivergedError
-from rcac_companion.hyperparameters import Hyperparameters, filter_arrays
+from rcac_companion.learning.hyperparameters import Hyperparameters, filter_arrays
+from rcac_companion.learning.rcac import block_size, rcac_derivative, rcac_gains
 from rcac_companion.missions import Mission, reference
-from rcac_companion.rcac import block_size, rcac_derivative, rcac_gains
 from sim.rigid_body import STATE_SIZE as BODY_SIZE
 from sim.rigid_body import normalize_quaternion, rigid_body_derivative
 from sim.rotations import euler321_rates, quat_to_rotation, rotation_to_euler321, wrap_pi
-from sim.vehicles import VehicleProfile
+from sim.vehicle_profile import VehicleProfile
 
 N_GAINS = 3
 INTEG = BODY_SIZE

@@ -49,7 +49,7 @@ import numpy as np
 
 from rcac_companion.errors import RcacError
 from sim.px4_parameters import PX4_PARAMETERS
-from sim.vehicles import VehicleProfile
+from sim.vehicle_profile import VehicleProfile
 
 
 class Mapping(Enum):
@@ -111,7 +111,7 @@ def torque_per_unit(vehicle: VehicleProfile) -> tuple[float, float, float]:
     really produces per unit, i.e. the vehicle's physical effectiveness times the mixer PX4
     builds from its own allocation settings (the profile's CA_* geometry and KM, or the
     physical ones when the profile gives none), times the full thrust of one rotor
-    (:meth:`sim.vehicles.Rotors.torque_per_unit_nm`)."""
+    (:meth:`sim.vehicle_profile.Rotors.torque_per_unit_nm`)."""
     if vehicle.rotors is None:
         raise RcacError(f"vehicle {vehicle.name!r} has no rotor data: no PX4 mapping")
     return vehicle.rotors.torque_per_unit_nm()
@@ -295,11 +295,11 @@ def with_phase_margin(mapped: Px4Mapping, vehicle: VehicleProfile, environment=N
                       min_phase_margin_deg: float = DEFAULT_PHASE_MARGIN_DEG) -> Px4Mapping:
     """The mapping with each attitude P lowered where its attitude loop would have less than
     ``min_phase_margin_deg`` of phase margin on ``vehicle`` in ``environment`` (default: the
-    target's default), as :func:`rcac_companion.loop_margins.enforce_phase_margin` does; 0
+    target's default), as :func:`rcac_companion.transfer.loop_margins.enforce_phase_margin` does; 0
     turns the check off. Every change is a MARGIN line of the report."""
     import dataclasses
 
-    from rcac_companion.loop_margins import enforce_phase_margin
+    from rcac_companion.transfer.loop_margins import enforce_phase_margin
     from sim.environment import TargetEnvironment
 
     if not min_phase_margin_deg > 0.0:

@@ -1,0 +1,115 @@
+"""``rcac-companion learn``: the 18 gains from zero in one CT-RCAC run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from rcac_companion.cli.common import check_writable_folder, path_type, positive_seconds
+from rcac_companion.errors import RcacError
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``learn`` on the CLI's subparsers."""
+    learn = sub.add_parser(
+        "learn",
+        help="learn the 18 gains from zero in one run of the ideal 12-dof model",
+        description="Learn the 18 P-PI gains from zero in one CT-RCAC run of the ideal "
+        "12-dof model; write a gains file and the paper's figure set.",
+    )
+    learn.add_argument("--mission", default="helix",
+                       help="waypoint, helix (default) or the path of a mission .toml file")
+    learn.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
+                       help="run length [s] (default: the mission's duration_s, 100 s)")
+    learn.add_argument("--hyperparameters", default="default", metavar="NAME|PATH",
+                       help="preset (default, paper, paper-literal) or a .toml file")
+    learn.add_argument("--vehicle", default="paper", metavar="NAME|PATH",
+                       help="source vehicle profile: paper (default), x500, sih-quadx or a "
+                       "vehicle .toml file")
+    learn.add_argument("--integrator", choices=("dopri5", "rk4"), default="dopri5",
+                       help="dopri5: adaptive Dormand-Prince 5(4), rtol 1e-8 (default); "
+                       "rk4: fixed-step RK4")
+    learn.add_argument("--step", type=positive_seconds, default=0.01, metavar="S",
+                       help="rk4 step [s] (default 0.01); an rk4 run of more than 1e+07 "
+                       "steps is refused")
+    learn.add_argument("--out", type=path_type, default=None, metavar="PATH",
+                       help="gains file to write (default: logs/gains.toml)")
+    learn.add_argument("--plots", type=path_type, default=None, metavar="DIR",
+                       help="folder for the figures (default: logs/plots/learn-MISSION)")
+    learn.add_argument("--no-plots", action="store_true", help="skip the figures")
+    learn.add_argument("--json", action="store_true",
+                       help="print gains and summary as JSON on stdout")
+    learn.set_defaults(func=cmd_learn)
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    from rcac_companion.gains import save_gains
+    from rcac_companion.learning.hyperparameters import load_hyperparameters
+    from rcac_companion.learning.learn import RMS_WINDOW_S, learn_gains
+    from rcac_companion.missions import load_mission
+    from rcac_companion.paths import default_gains_path, default_learning_plots_dir
+    from rcac_companion.progress import progress_bar
+    from sim.vehicles import get_vehicle
+
+    mission = load_mission(args.mission)
+    hp = load_hyperparameters(args.hyperparameters)
+    try:
+        vehicle = get_vehicle(args.vehicle)
+    except ValueError as exc:
+        raise RcacError(str(exc)) from None
+    duration = mission.duration_s if args.duration is None else args.duration
+    if args.step > duration:
+        raise RcacError(f"--step {args.step:g} s is longer than the run ({duration:g} s)")
+    from rcac_companion.learning.learn import MAX_DURATION_S, check_step
+
+    if duration > MAX_DURATION_S:
+        raise RcacError(f"--duration {duration:g} s: at most {MAX_DURATION_S:g} s")
+    try:
+        check_step(duration, args.step, args.integrator)
+    except ValueError as exc:
+        raise RcacError(f"--step: {exc}") from None
+
+    out = args.out if args.out is not None else default_gains_path()
+    if out.is_dir():
+        raise RcacError(f"--out {out}: is a folder; give the gains file to write, e.g. "
+                        f"{out / 'gains.toml'}")
+    plot_dir = None if args.no_plots else (args.plots or default_learning_plots_dir(mission.name))
+    check_writable_folder(out.parent)  # fail before the work, not after it
+    if plot_dir is not None:
+        check_writable_folder(plot_dir)
+    started = time.perf_counter()
+    with progress_bar(f"learning {mission.name}, {duration:g} s", enabled=True) as advance:
+        run, gains = learn_gains(mission, hp, vehicle, duration, args.step, progress=advance,
+                                 integrator=args.integrator)
+    compute_s = time.perf_counter() - started
+
+    plots: list[Path] = []
+    if plot_dir is not None:
+        from rcac_companion.learning.plots import write_learning_plots
+
+        plots = write_learning_plots(run, plot_dir, title=f"learning, {mission.name}")
+    save_gains(gains, out)
+
+    rms = run.rms_last(RMS_WINDOW_S)
+    summary = {
+        "gains": gains.as_dict(),
+        f"rms_last_{RMS_WINDOW_S:g}s": rms,
+        "mission": mission.name,
+        "duration_s": duration,
+        "integrator": args.integrator,
+        "hyperparameters": hp.name,
+        "vehicle": vehicle.name,
+        "gains_file": str(out),
+        "plots": [str(p) for p in plots],
+        "compute_s": compute_s,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        from rcac_companion.cli.tables import print_learning_summary
+
+        print_learning_summary(summary, mission.name)
+    return 0
