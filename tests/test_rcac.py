@@ -45,6 +45,28 @@ def test_filter_dc_gain_and_order():
     assert -r.c @ np.linalg.solve(r.a, r.b) == pytest.approx(3.0 / 4.5)
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_realization_is_scipys_tf2ss_bit_for_bit(seed):
+    """Our controllable canonical form is scipy.signal.tf2ss's, float for float (the gains of
+    every run depend on it), on random stable filters of order 1-6 with a leading
+    denominator coefficient != 1; and its transfer function is num/den at test points."""
+    rng = np.random.default_rng(seed)
+    order = int(rng.integers(1, 7))
+    poles = -rng.uniform(0.1, 50.0, order) + 0j
+    den = np.real(np.poly(poles)) * rng.uniform(0.2, 5.0)
+    num = rng.normal(size=int(rng.integers(1, order + 1)))
+    r = realize_filter(num, den)
+    a, b, c, d = scipy.signal.tf2ss(num, den)
+    assert np.all(np.isfinite(r.a))
+    np.testing.assert_array_equal(r.a, a)
+    np.testing.assert_array_equal(r.b, b[:, 0])
+    np.testing.assert_array_equal(r.c, c[0])
+    assert d[0, 0] == 0.0
+    for s in (0.3j, 1.0 + 2.0j, 7.0):
+        h = r.c @ np.linalg.solve(s * np.eye(order) - r.a, r.b)
+        assert h == pytest.approx(np.polyval(num, s) / np.polyval(den, s), rel=1e-9)
+
+
 @pytest.mark.parametrize("num, den, match", [
     ([1.0, 0.0], [1.0, 2.0], "not strictly proper"),
     ([1.0], [2.0], "not strictly proper"),

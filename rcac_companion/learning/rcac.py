@@ -40,7 +40,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
 from numba import njit
 
 
@@ -98,15 +97,28 @@ def realize_filter(num, den) -> FilterRealization:
             f"G_f(s) denominator {den_a.tolist()} has poles {np.round(poles, 6).tolist()}; "
             "all poles must have negative real part"
         )
-    a, b, c, d = scipy.signal.tf2ss(num_a, den_a)
-    assert abs(float(d[0, 0])) == 0.0  # strictly proper, checked above
-    return FilterRealization(
-        num=tuple(num_a.tolist()),
-        den=tuple(den_a.tolist()),
-        a=np.ascontiguousarray(a, dtype=np.float64),
-        b=np.ascontiguousarray(b[:, 0], dtype=np.float64),
-        c=np.ascontiguousarray(c[0, :], dtype=np.float64),
-    )
+    a, b, c = controllable_canonical(num_a, den_a)
+    return FilterRealization(num=tuple(num_a.tolist()), den=tuple(den_a.tolist()), a=a, b=b, c=c)
+
+
+def controllable_canonical(num: np.ndarray, den: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, b, c) of the strictly proper ``num(s) / den(s)`` in controllable canonical form,
+    the realization ``scipy.signal.tf2ss`` gives (same arithmetic, so the same floats):
+    A's first row is -den[1:] / den[0] over a shifted identity, b = e_1, c = num / den[0]
+    right-aligned to the n = deg(den) states. Written out because importing scipy.signal
+    costs a ``learn`` process most of its start-up (0.6-1.0 s); ``tests/test_rcac.py``
+    checks it against scipy's."""
+    n = den.size - 1
+    den_n = den / den[0]
+    c = np.zeros(n)
+    c[n - num.size:] = num / den[0]
+    a = np.zeros((n, n))
+    a[0, :] = -den_n[1:]
+    a[1:, :-1] = np.eye(n - 1)
+    b = np.zeros(n)
+    b[0] = 1.0
+    return a, b, c
 
 
 @njit(cache=True)
