@@ -78,9 +78,9 @@ def main(argv=None) -> int:
     compare(sc, gains, seeds=5)
     out["validate_4x5_s"] = time.perf_counter() - t
     if args.rotorpy:
-        from rcac_companion.transfer.rotorpy_target import fly_rotorpy
+        from rcac_companion.transfer.rotorpy_target import fly_rotorpy, rotorpy_environment
 
-        env = TargetEnvironment(rate_loop_hz=250.0, attitude_loop_hz=250.0, position_loop_hz=50.0)
+        env = rotorpy_environment()
         rsc = TargetScenario(helix, X500, env, duration_s=20.0)
         t = time.perf_counter()
         fly_rotorpy(rsc, base, 0)

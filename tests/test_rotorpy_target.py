@@ -40,6 +40,24 @@ def test_frame_conversions_are_consistent():
     np.testing.assert_allclose(quat_rotorpy_to_ned(quat_ned_to_rotorpy(q)), q)
 
 
+def test_rotorpy_delay_is_whole_control_ticks_and_defaults_to_two():
+    """RotorPy holds the feedback per 4 ms tick: 8 ms by default, 12 ms is three ticks, and
+    the plant's 10 ms (flown as 8 ms before) or 0.4 ms is refused, not rounded."""
+    from rcac_companion.transfer.rotorpy_target import delay_ticks, rotorpy_environment
+
+    env = rotorpy_environment()
+    assert (env.rate_loop_hz, env.position_loop_hz, env.sensors.delay_s) == (250.0, 50.0, 0.008)
+    assert delay_ticks(env) == 2
+    assert delay_ticks(rotorpy_environment(delay_s=0.012)) == 3
+    assert delay_ticks(rotorpy_environment(delay_s=0.0)) == 0
+    for bad in (0.010, 0.0004):
+        with pytest.raises(ValueError, match="not a whole number"):
+            rotorpy_environment(delay_s=bad)
+    with pytest.raises(ValueError, match="not a whole number"):
+        delay_ticks(TargetEnvironment(rate_loop_hz=250.0, attitude_loop_hz=250.0,
+                                      position_loop_hz=50.0))
+
+
 def test_rotorpy_hovers_with_x500_numbers():
     needs_rotorpy()
     from rotorpy.vehicles.multirotor import Multirotor
@@ -61,10 +79,10 @@ def test_the_papers_result_holds_in_rotorpy():
     baseline; the learned gains, as PX4 parameters and with the paper's law, stable and
     within 1.3x."""
     needs_rotorpy()
-    from rcac_companion.transfer.rotorpy_target import fly_rotorpy
+    from rcac_companion.transfer.rotorpy_target import fly_rotorpy, rotorpy_environment
     from rcac_companion.transfer.validate import compare
 
-    env = TargetEnvironment(rate_loop_hz=250.0, attitude_loop_hz=250.0, position_loop_hz=50.0)
+    env = rotorpy_environment()
     scenario = TargetScenario(load_mission("helix"), X500, env, duration_s=20.0)
     cmp = compare(scenario, GainSet(learning_run("helix").gains), seeds=1, fly=fly_rotorpy)
     assert all(cmp.stable(label) for label in cmp.runs)

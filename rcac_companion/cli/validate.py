@@ -123,7 +123,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     rates = {}
     fly = None
     if args.target == "rotorpy":
-        from rcac_companion.transfer.rotorpy_target import fly_rotorpy, require_rotorpy
+        from rcac_companion.transfer.rotorpy_target import (
+            ROTORPY_DEFAULT_DELAY_S,
+            ROTORPY_RATES_HZ,
+            fly_rotorpy,
+            require_rotorpy,
+        )
 
         require_rotorpy()
         if vehicle.rotors.thrust_model != "quadratic":
@@ -131,7 +136,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
                             f"{vehicle.name!r} has a {vehicle.rotors.thrust_model} thrust model")
         if args.gusts:
             raise RcacError("--gusts is not supported with --target rotorpy")
-        rates = {"rate_loop_hz": 250.0, "attitude_loop_hz": 250.0, "position_loop_hz": 50.0}
+        rates = ROTORPY_RATES_HZ
+        if args.delay is None:
+            sensors = SensorProfile(delay_s=ROTORPY_DEFAULT_DELAY_S)
+            print(f"note: --target rotorpy holds the feedback in whole 4 ms control "
+                  f"ticks: delay {ROTORPY_DEFAULT_DELAY_S * 1e3:g} ms (the plant's "
+                  f"default is 10 ms); --delay sets it", file=sys.stderr)
         fly = fly_rotorpy
     env = TargetEnvironment(sensors=sensors, wind=WindProfile(gust_std_m_s=args.gusts), **rates)
     if args.delay is not None:

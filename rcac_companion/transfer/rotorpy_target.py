@@ -12,11 +12,16 @@ Frames at this boundary only: RotorPy's world is z-up and its body is FLU, so
 NED (n, e, d) <-> RotorPy (n, -e, -d) and FRD <-> FLU (x, -y, -z); a quaternion
 (w, x, y, z) NED/FRD is (w, x, -y, -z) in RotorPy's frames (scalar last there).
 
+The feedback is held in whole control ticks (4 ms at 250 Hz), so a delay must be a whole
+number of them: :func:`rotorpy_environment` gives the rates and 8 ms (two ticks; the plant's
+default 10 ms is not one, and was flown as 8 ms before it was refused).
+
 Install with ``pip install 'rcac-companion[rotorpy]'`` (about 500 MB with its dependencies).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -32,6 +37,7 @@ from rcac_companion.transfer.target import (
     _growing_error,
     controller_arrays,
 )
+from sim.environment import TargetEnvironment
 from sim.px4_autopilot import S_SIZE, px4_update
 from sim.rotations import quat_to_rotation, rotation_to_euler321
 from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, biquad, perturb_quaternion
@@ -89,6 +95,31 @@ def rotorpy_params(vehicle: VehicleProfile) -> dict:
     }
 
 
+ROTORPY_RATES_HZ = {"rate_loop_hz": 250.0, "attitude_loop_hz": 250.0, "position_loop_hz": 50.0}
+ROTORPY_DEFAULT_DELAY_S = 0.008  # two 4-ms control ticks
+
+
+def rotorpy_environment(env: TargetEnvironment | None = None,
+                        delay_s: float | None = None) -> TargetEnvironment:
+    """``env`` (default: the default environment) at RotorPy's loop rates, with the feedback
+    delay ``delay_s`` [s] (default 8 ms); a delay that is not whole ticks is refused."""
+    env = env or TargetEnvironment()
+    sensors = dataclasses.replace(
+        env.sensors, delay_s=ROTORPY_DEFAULT_DELAY_S if delay_s is None else delay_s)
+    env = dataclasses.replace(env, sensors=sensors, **ROTORPY_RATES_HZ)
+    delay_ticks(env)
+    return env
+
+
+def delay_ticks(env: TargetEnvironment) -> int:
+    """The feedback delay in whole control ticks; ValueError when it is between two."""
+    ticks = env.sensors.delay_s * env.rate_loop_hz
+    if abs(ticks - round(ticks)) > 1e-6:
+        raise ValueError(f"feedback delay {env.sensors.delay_s:g} s is not a whole number of "
+                         f"RotorPy's {1e3 / env.rate_loop_hz:g} ms control ticks")
+    return int(round(ticks))
+
+
 def fly_rotorpy(scenario: TargetScenario, controller: TargetController, seed: int) -> TargetRun:
     """Fly ``controller`` on ``scenario`` in RotorPy; same outputs as ``fly_target``."""
     Multirotor = require_rotorpy()
@@ -98,7 +129,7 @@ def fly_rotorpy(scenario: TargetScenario, controller: TargetController, seed: in
     ticks = int(round(scenario.duration_s * env.rate_loop_hz))
     rng = np.random.default_rng(seed)
     noise = env.sensors.noise_table(ticks + 2, rng, env.rate_loop_hz)
-    delay = int(round(env.sensors.delay_s / dt))
+    delay = delay_ticks(env)
     gyro_coef = env.sensors.gyro_filter(env.rate_loop_hz)
     gyro_state = np.zeros((3, 2))
     w_hover = math.sqrt(vehicle.hover_thrust_n / r.count / r.thrust_coefficient)
