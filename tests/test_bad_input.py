@@ -396,7 +396,8 @@ def test_too_many_levels_in_one_dimension_are_refused(tmp_path):
 
 # ---------------------------------------------------------------- bounds of CLI numbers
 BOUNDS = [
-    (["learn", "--duration", "1e9"], 1, "at most 86400 s"),
+    (["learn", "--duration", "1e9"], 1, "at most 3600 s"),
+    (["learn", "--duration", "3601", "--no-plots"], 1, "--duration 3601 s: at most 3600 s"),
     (["validate", "--seeds", "101"], 2, "argument --seeds: must be at most 100"),
     (["validate", "--duration", "3601"], 1, "--duration: flight duration must be in (0, 3600] s"),
     (["validate", "--seeds", "100", "--duration", "3600"], 1,

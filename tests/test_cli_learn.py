@@ -71,7 +71,7 @@ def bad_filter_file(tmp_path):
     (["--duration", "0"], "must be a positive number of seconds"),
     (["--duration", "-3"], "must be a positive number of seconds"),
     (["--duration", "abc"], "is not a number of seconds"),
-    (["--duration", "1e9"], "at most 86400 s"),
+    (["--duration", "1e9"], "at most 3600 s"),
     (["--hyperparameters", "{badfilter}"], "not strictly proper"),
     (["--hyperparameters", "paper-literal"], "learning run diverged at t = 0.0"),
     (["--hyperparameters", "nonsense"], "unknown hyperparameters 'nonsense'"),

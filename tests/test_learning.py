@@ -182,7 +182,7 @@ def test_bad_durations_and_steps_are_refused():
             simulate(loop, bad)
     with pytest.raises(ValueError, match="step must be positive"):
         simulate(loop, 1.0, 2.0)
-    with pytest.raises(ValueError, match="at most 86400 s"):
+    with pytest.raises(ValueError, match="at most 3600 s"):
         simulate(loop, 1e9)
     with pytest.raises(ValueError, match="unknown integrator 'euler'; choices: dopri5, rk4"):
         simulate(loop, 1.0, integrator="euler")

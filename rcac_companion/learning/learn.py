@@ -534,8 +534,10 @@ class Run:
         return {loop: [float(v) for v in self.gains[i]] for i, loop in enumerate(LOOPS)}
 
 
-MAX_DURATION_S = 86400.0
-"""Longest run :func:`simulate` accepts [s]; its record must fit in memory."""
+MAX_DURATION_S = 3600.0
+"""Longest run :func:`simulate` accepts [s]: 36 of the paper's 100-s runs. The record is held
+in memory, about 55 kB per second of run (measured: 100 s 169 MB, 1000 s 220 MB peak), so
+an hour is about 0.4 GB and a day (the bound before) was several GB."""
 
 MAX_RK4_STEPS = 10_000_000
 """Most ``rk4`` steps one run may take: 1e7 steps are about 2.5 minutes of computing (a
@@ -600,7 +602,7 @@ def simulate(
     if not (math.isfinite(duration_s) and duration_s > 0.0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration_s!r}")
     if duration_s > MAX_DURATION_S:
-        raise ValueError(f"duration must be at most {MAX_DURATION_S:g} s (a day of flight), "
+        raise ValueError(f"duration must be at most {MAX_DURATION_S:g} s (an hour), "
                          f"got {duration_s:g} s")
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choices: {', '.join(INTEGRATORS)}")
