@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rcac_companion.records import live  # noqa: E402
+from rcac_companion.records import live, rerun_entities, rerun_sinks  # noqa: E402
 
 
 def flight(n: int, rate_hz: float = 250.0):
@@ -69,19 +69,19 @@ def replay(folder: Path, n: int) -> dict:
         setpoint_ned_m=setpoint, error_ned_m=position - setpoint, yaw_error_rad=0 * t,
         quaternion_wxyz=quaternion)
     columns_s = time.perf_counter() - start
-    rr = live.import_rerun()
+    rr = rerun_sinks.import_rerun()
     rec = rr.RecordingStream("bench")
     rec.save(folder / "rows.rrd")
     m = min(n, 2500)
     start = time.perf_counter()
     for i in range(m):
-        rec.set_time(live.TIMELINE, duration=t[i])
-        rec.log(live.VEHICLE, rr.Transform3D(translation=position[i],
+        rec.set_time(rerun_entities.TIMELINE, duration=t[i])
+        rec.log(rerun_entities.VEHICLE, rr.Transform3D(translation=position[i],
                                              quaternion=quaternion[i, [1, 2, 3, 0]]))
-        rec.log(live.SETPOINT, rr.Points3D([setpoint[i]]))
+        rec.log(rerun_entities.SETPOINT, rr.Points3D([setpoint[i]]))
         for k, axis in enumerate("xyz"):
-            rec.log(live.ERRORS[axis], rr.Scalars(position[i, k] - setpoint[i, k]))
-        rec.log(live.ERRORS["yaw"], rr.Scalars(0.0))
+            rec.log(rerun_entities.ERRORS[axis], rr.Scalars(position[i, k] - setpoint[i, k]))
+        rec.log(rerun_entities.ERRORS["yaw"], rr.Scalars(0.0))
     rows_s = (time.perf_counter() - start) * n / m
     rec.flush(timeout_sec=5.0)
     rec.disconnect()

@@ -15,20 +15,17 @@ import numpy as np
 import pytest
 
 from rcac_companion.errors import RcacError
-from rcac_companion.records import live
-from rcac_companion.records.live import (
+from rcac_companion.records import live, rerun_sinks
+from rcac_companion.records.live import LiveView, log_recorded_flight
+from rcac_companion.records.rerun_entities import (
     ERRORS,
     EVENTS,
     FLOWN_PATH,
     SETPOINT,
     VEHICLE,
-    LiveView,
-    RerunSpecError,
-    SinkKind,
-    log_recorded_flight,
-    parse_rerun_spec,
     quaternion_wxyz_to_rerun_xyzw,
 )
+from rcac_companion.records.rerun_sinks import RerunSpecError, SinkKind, parse_rerun_spec
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_ENTITIES = [FLOWN_PATH, VEHICLE, SETPOINT, *ERRORS.values()]
@@ -104,10 +101,10 @@ def _verify(path: Path, tmp_path: Path) -> subprocess.CompletedProcess:
 
 def test_spec_accepts_the_four_forms(tmp_path):
     assert parse_rerun_spec("spawn").kind is SinkKind.SPAWN
-    assert parse_rerun_spec("serve") == live.RerunSink(SinkKind.SERVE, port=9876)
+    assert parse_rerun_spec("serve") == rerun_sinks.RerunSink(SinkKind.SERVE, port=9876)
     assert parse_rerun_spec("serve:9000").port == 9000
     url = "rerun+http://127.0.0.1:9876/proxy"
-    assert parse_rerun_spec(f"connect:{url}") == live.RerunSink(SinkKind.CONNECT, url=url)
+    assert parse_rerun_spec(f"connect:{url}") == rerun_sinks.RerunSink(SinkKind.CONNECT, url=url)
     assert parse_rerun_spec("connect:rerun+https://ground.example:443/proxy").url.endswith(
         "/proxy")
     assert parse_rerun_spec("connect").url == url
@@ -260,13 +257,13 @@ def test_no_viewer_never_stalls_or_raises():
 
 def test_slow_sink_drops_and_counts_instead_of_blocking(tmp_path, monkeypatch):
     _rerun()
-    real = live._send_samples
+    real = live.send_samples
 
     def slow(*args, **kwargs):
         time.sleep(0.05)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(live, "_send_samples", slow)
+    monkeypatch.setattr(live, "send_samples", slow)
     n = 2000
     t, position, quaternion, setpoint = _flight(n)
     view = LiveView.open(f"save:{tmp_path / 'slow.rrd'}", name="slow", queue_size=64,
@@ -311,7 +308,7 @@ def test_a_viewer_on_loopback_receives_every_sample(tmp_path):
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 10
-        while not live._viewer_reachable(("127.0.0.1", port)):
+        while not rerun_sinks.viewer_reachable(("127.0.0.1", port)):
             assert time.monotonic() < deadline and receiver.poll() is None
             time.sleep(0.05)
         n = 1000
@@ -353,8 +350,8 @@ def test_without_rerun_the_module_imports_and_a_view_says_how_to_install(tmp_pat
         import sys
         sys.modules["rerun"] = None  # as if rerun-sdk were not installed
         from rcac_companion.errors import RcacError
-        from rcac_companion.records import live
-        assert live.parse_rerun_spec("serve:9000").port == 9000
+        from rcac_companion.records import live, rerun_sinks
+        assert rerun_sinks.parse_rerun_spec("serve:9000").port == 9000
         for call in (
             lambda: live.LiveView.open("save:{tmp_path / 'x.rrd'}", name="x"),
             lambda: live.log_recorded_flight("save:{tmp_path / 'x.rrd'}", name="x", t_s=[0.0],
@@ -372,5 +369,5 @@ def test_without_rerun_the_module_imports_and_a_view_says_how_to_install(tmp_pat
                           timeout=60, cwd=REPO)
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
-    assert lines == [live.INSTALL_HINT] * 2
+    assert lines == [rerun_sinks.INSTALL_HINT] * 2
     assert "pip install 'rcac-companion[rerun]'" in lines[0]

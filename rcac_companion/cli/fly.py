@@ -110,7 +110,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
                             "overwritten)")
     check_writable_folder(stem.parent)
     if args.rerun:
-        from rcac_companion.records.live import import_rerun, parse_rerun_spec
+        from rcac_companion.records.rerun_sinks import import_rerun, parse_rerun_spec
 
         parse_rerun_spec(args.rerun)
         import_rerun()  # not installed: one line now, not after the upload

@@ -409,7 +409,7 @@ class _LiveAdapter:
     that it can draw the reference path in place), fed every scored sample and every event."""
 
     def __init__(self, spec: str, plan: FlightPlan) -> None:
-        from rcac_companion.records.live import import_rerun
+        from rcac_companion.records.rerun_sinks import import_rerun
 
         self.spec, self.plan, self.view = spec, plan, None
         import_rerun()  # half a second: now, not while the vehicle waits for the flight

@@ -1,45 +1,16 @@
 """The live view of a flight in Rerun, and the same view of a recorded flight.
 
-A flight is streamed to a Rerun viewer (rerun-sdk >= 0.41, the optional ``rerun`` extra,
-imported only inside the functions that need it) through one of four sinks, chosen by a
-``--rerun`` spec (:func:`parse_rerun_spec`):
-
-    spawn            start a local viewer (rerun's default port 9876) and stream to it
-    serve[:PORT]     serve the stream over gRPC (default port 9876) for a viewer elsewhere,
-                     e.g. a ground station: ``rerun --connect rerun+http://HOST:PORT/proxy``
-    connect:URL      stream to a running viewer, e.g. connect:rerun+http://127.0.0.1:9876/proxy
-    save:FILE.rrd    write a recording file (no viewer; ``rerun FILE.rrd`` opens it later)
-
-Entity layout (world NED: x north, y east, z down; body FRD; SI units):
-
-    world                 ViewCoordinates FRD, static: x forward (north), y right (east),
-                          z down; rerun 0.41 has no NED name, and its RIGHT_HAND_Z_DOWN
-                          is x right, y back, z down (not NED)
-    world/reference_path  LineStrips3D, static: the mission's path [m]
-    world/flown_path      LineStrips3D, one 2-point segment per sample (previous -> current
-                          position) [m]; the blueprint shows all segments up to the cursor
-    world/vehicle         Transform3D per sample (translation = position [m], rotation = the
-                          body FRD -> NED quaternion), with a static Boxes3D and TransformAxes3D
-    world/setpoint        Points3D per sample: the position setpoint [m]
-    errors/x, /y, /z      Scalars per sample: position tracking error, position - setpoint [m]
-    errors/yaw            Scalars per sample: yaw tracking error [rad]
-    events                TextLog: mode changes, aborts, ...
-
-All of it is on the ``flight_time`` timeline (a duration, seconds since the flight's start);
-a default blueprint puts the 3D view next to the error plots and the event log. Quaternions
-are (w, x, y, z) body -> NED in this project and (x, y, z, w) in Rerun; the one conversion is
-:func:`quaternion_wxyz_to_rerun_xyzw`. Non-finite values are not sent: each entity gets a row
-only where its values are finite (the row counts are reported).
+A flight is streamed to a Rerun viewer through one of four sinks, chosen by a ``--rerun``
+spec (:mod:`.rerun_sinks`), with the entity layout and blueprint of :mod:`.rerun_entities`.
 
 :class:`LiveView` never blocks and never raises into the flight: ``sample()`` puts a tuple
 on a bounded queue (when it is full the sample is dropped and counted), and one worker
 thread per view owns its own ``rr.RecordingStream`` (never the global one) and sends the
-queue in batches with ``send_columns`` every ``batch_period_s``. A viewer that is not
-reachable is probed (TCP, 0.3 s) before rerun's gRPC client is started, because that client
-blocks for 5 s when it cannot connect and again for 5 s at shutdown; until a probe succeeds
-(every second) samples are dropped and counted. ``close()`` returns within ``timeout_s``
-whatever the sink does; a worker still inside a rerun call then finishes in the background,
-and an exit handler waits for it (at most a few seconds) so the process exits cleanly.
+queue in batches with ``send_columns`` every ``batch_period_s``. Until a viewer sink's probe
+succeeds (every second) samples are dropped and counted. ``close()`` returns within
+``timeout_s`` whatever the sink does; a worker still inside a rerun call then finishes in
+the background, and an exit handler waits for it (at most a few seconds) so the process
+exits cleanly.
 
 :func:`log_recorded_flight` sends a whole recorded flight at once (``replay --rerun``).
 
@@ -51,306 +22,40 @@ is listed).
 from __future__ import annotations
 
 import atexit
-import enum
 import importlib
 import queue
-import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from pathlib import Path
-from urllib.parse import urlsplit
 
 import numpy as np
 
 from rcac_companion.errors import RcacError
+from rcac_companion.records.rerun_entities import (
+    EVENTS,
+    TIMELINE,
+    default_blueprint,
+    log_static,
+    send_samples,
+)
+from rcac_companion.records.rerun_sinks import (
+    RerunSink,
+    SinkKind,
+    import_rerun,
+    parse_rerun_spec,
+    spawn_viewer,
+    start_sink,
+)
 
 APPLICATION_ID = "rcac_companion"
-TIMELINE = "flight_time"
-DEFAULT_PORT = 9876  # Rerun's default gRPC port (viewer and server)
-SPEC_CHOICES = "spawn, serve, serve:PORT, connect:URL or save:FILE.rrd"
-INSTALL_HINT = "the Rerun view needs rerun-sdk: pip install 'rcac-companion[rerun]'"
-
-WORLD = "world"
-REFERENCE_PATH = "world/reference_path"
-FLOWN_PATH = "world/flown_path"
-VEHICLE = "world/vehicle"
-SETPOINT = "world/setpoint"
-ERRORS = {"x": "errors/x", "y": "errors/y", "z": "errors/z", "yaw": "errors/yaw"}
-EVENTS = "events"
-
 _SAMPLE_WIDTH = 15  # t, position 3, quaternion 4, setpoint 3, error 3, yaw error
-_PROBE_TIMEOUT_S = 0.3
 _PROBE_INTERVAL_S = 1.0
 _MAX_ERRORS = 10
-
-
-class RerunSpecError(RcacError, ValueError):
-    """A ``--rerun`` spec is not one of the sink forms, or names a bad port, URL or file."""
-
-
-class RerunUnavailableError(RcacError):
-    """rerun-sdk (the ``rerun`` extra) is not installed or too old."""
-
-
-class SinkKind(enum.Enum):
-    """Where a Rerun stream goes."""
-
-    SPAWN = "spawn"
-    SERVE = "serve"
-    CONNECT = "connect"
-    SAVE = "save"
-
-
-@dataclass(frozen=True)
-class RerunSink:
-    """A parsed ``--rerun`` spec.
-
-    Attributes:
-        kind: the sink.
-        port: TCP port of ``serve`` (and of the viewer ``spawn`` starts).
-        url: the viewer's URL for ``connect`` (``rerun+http://HOST:PORT/proxy``).
-        path: the ``.rrd`` file of ``save``.
-    """
-
-    kind: SinkKind
-    port: int | None = None
-    url: str | None = None
-    path: Path | None = None
-
-    @property
-    def target(self) -> str:
-        """Where the stream goes, for messages (a viewer URL or a file)."""
-        if self.kind is SinkKind.SAVE:
-            return str(self.path)
-        if self.kind is SinkKind.CONNECT:
-            return str(self.url)
-        return f"rerun+http://127.0.0.1:{self.port}/proxy"
-
-    def probe_address(self) -> tuple[str, int] | None:
-        """(host, port) to probe before connecting, or None for sinks that need no viewer."""
-        if self.kind is SinkKind.SPAWN:
-            return ("127.0.0.1", int(self.port or DEFAULT_PORT))
-        if self.kind is SinkKind.CONNECT:
-            parts = urlsplit(str(self.url))
-            default = DEFAULT_PORT if parts.scheme == "rerun+http" else 443
-            return (str(parts.hostname), parts.port or default)
-        return None
-
-
-def parse_rerun_spec(spec: str) -> RerunSink:
-    """Parse ``spawn | serve | serve:PORT | connect:URL | save:FILE.rrd``.
-
-    ``connect`` alone means the local viewer, ``rerun+http://127.0.0.1:9876/proxy``. A URL
-    has the scheme rerun+http, rerun+https or rerun, a host and the path /proxy. A save file
-    ends in .rrd and its folder exists.
-
-    Raises:
-        RerunSpecError: anything else, with a message naming the choices.
-    """
-    text = str(spec).strip()
-    kind_text, sep, arg = text.partition(":")
-    choices = f"expected {SPEC_CHOICES}"
-    try:
-        kind = SinkKind(kind_text.lower())
-    except ValueError:
-        raise RerunSpecError(f"--rerun {text!r}: {choices}") from None
-    if kind is SinkKind.SPAWN:
-        if sep:
-            raise RerunSpecError(f"--rerun {text!r}: spawn takes no argument; {choices}")
-        return RerunSink(kind, port=DEFAULT_PORT)
-    if kind is SinkKind.SERVE:
-        return RerunSink(kind, port=_port(arg, text) if sep else DEFAULT_PORT)
-    if kind is SinkKind.CONNECT:
-        url = arg.strip() if sep else f"rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy"
-        return RerunSink(kind, url=_viewer_url(url, text))
-    if not arg.strip():
-        raise RerunSpecError(f"--rerun {text!r}: save needs a file, save:FILE.rrd")
-    path = Path(arg.strip()).expanduser()
-    if path.suffix != ".rrd":
-        raise RerunSpecError(f"--rerun {text!r}: the file must end in .rrd ({path.name})")
-    if not path.parent.is_dir():
-        raise RerunSpecError(f"--rerun {text!r}: folder {path.parent} does not exist")
-    if path.is_dir():
-        raise RerunSpecError(f"--rerun {text!r}: {path} is a folder")
-    return RerunSink(kind, path=path)
-
-
-def _port(text: str, spec: str) -> int:
-    try:
-        port = int(text)
-    except ValueError:
-        port = -1
-    if not 1 <= port <= 65535:
-        raise RerunSpecError(f"--rerun {spec!r}: port {text!r} is not an integer in 1..65535")
-    return port
-
-
-def _viewer_url(url: str, spec: str) -> str:
-    parts = urlsplit(url)
-    if parts.scheme not in ("rerun+http", "rerun+https", "rerun"):
-        raise RerunSpecError(f"--rerun {spec!r}: the URL must start with rerun+http://, "
-                             "rerun+https:// or rerun://, e.g. "
-                             f"connect:rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy")
-    try:
-        port = parts.port
-    except ValueError:
-        port = -1
-    if not parts.hostname or (port is not None and not 1 <= port <= 65535):
-        raise RerunSpecError(f"--rerun {spec!r}: the URL needs a host and a port in 1..65535")
-    if parts.path != "/proxy":
-        raise RerunSpecError(f"--rerun {spec!r}: the URL's path must be /proxy")
-    return url
-
-
-def import_rerun():
-    """The ``rerun`` module, or :class:`RerunUnavailableError` with the install hint."""
-    try:
-        rr = importlib.import_module("rerun")
-    except ImportError:
-        raise RerunUnavailableError(INSTALL_HINT) from None
-    if not hasattr(rr, "Scalars") or not hasattr(rr, "TransformAxes3D"):
-        version = getattr(rr, "__version__", "?")
-        raise RerunUnavailableError(f"rerun-sdk {version} is too old; {INSTALL_HINT}")
-    return rr
-
-
-def quaternion_wxyz_to_rerun_xyzw(quaternion_wxyz: np.ndarray) -> np.ndarray:
-    """Body FRD -> NED quaternions, (..., 4) scalar first, as Rerun's (x, y, z, w)."""
-    q = np.asarray(quaternion_wxyz, dtype=float)
-    return q[..., [1, 2, 3, 0]]
-
-
-def default_blueprint(rrb):
-    """The layout: the NED world on the left; position errors, yaw error, events right."""
-    trail = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
-        TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
-        end=rrb.TimeRangeBoundary.cursor_relative())])
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(origin=f"/{WORLD}", name="world (NED)",
-                              overrides={f"/{FLOWN_PATH}": trail}),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/errors", name="position error [m]",
-                                   contents=[f"/{ERRORS[a]}" for a in "xyz"]),
-                rrb.TimeSeriesView(origin="/errors", name="yaw error [rad]",
-                                   contents=[f"/{ERRORS['yaw']}"]),
-                rrb.TextLogView(origin=f"/{EVENTS}", name="events"),
-                row_shares=[3, 2, 1]),
-            column_shares=[3, 2]),
-        collapse_panels=True)
-
-
-def _log_static(rec, rr, reference_path_ned_m: np.ndarray | None) -> None:
-    """World frame, reference path, vehicle shape and series styles (static)."""
-    rec.log(WORLD, rr.ViewCoordinates.FRD, static=True)
-    if reference_path_ned_m is not None:
-        path = np.asarray(reference_path_ned_m, dtype=float).reshape(-1, 3)
-        path = path[np.isfinite(path).all(axis=1)]
-        if len(path) >= 2:
-            rec.log(REFERENCE_PATH, rr.LineStrips3D([path], colors=[[150, 150, 150]],
-                                                    radii=0.015), static=True)
-    rec.log(FLOWN_PATH, rr.LineStrips3D.from_fields(colors=[[255, 140, 0]], radii=0.02),
-            static=True)
-    rec.log(VEHICLE, rr.Boxes3D(half_sizes=[[0.25, 0.25, 0.05]], colors=[[60, 120, 220]]),
-            rr.TransformAxes3D(0.5), static=True)
-    rec.log(SETPOINT, rr.Points3D.from_fields(colors=[[220, 40, 40]], radii=0.06), static=True)
-    styles = {"x": ([230, 60, 60], "x error [m]"), "y": ([60, 170, 60], "y error [m]"),
-              "z": ([60, 100, 230], "z error [m]"), "yaw": ([230, 150, 30], "yaw error [rad]")}
-    for axis, (color, label) in styles.items():
-        rec.log(ERRORS[axis], rr.SeriesLines(colors=[color], names=[label]), static=True)
-
-
-def _send_samples(rec, rr, t_s: np.ndarray, position_ned_m: np.ndarray,
-                  quaternion_wxyz: np.ndarray | None, setpoint_ned_m: np.ndarray,
-                  error_ned_m: np.ndarray, yaw_error_rad: np.ndarray,
-                  previous_position: np.ndarray | None) -> tuple[dict, np.ndarray | None]:
-    """Send n samples (arrays: t (n,) [s], positions (n, 3) [m] NED, quaternions (n, 4)
-    w, x, y, z body -> NED or None, errors (n, 3) [m] and (n,) [rad]) as columns.
-
-    Returns the rows sent per entity and the last finite position (the start of the next
-    flown-path segment).
-    """
-    rows: dict[str, int] = {}
-
-    def send(entity: str, mask: np.ndarray, columns_of) -> None:
-        count = int(mask.sum())
-        if count:
-            time_column = rr.TimeColumn(TIMELINE, duration=t_s[mask])
-            rec.send_columns(entity, indexes=[time_column], columns=columns_of(mask))
-        rows[entity] = count
-
-    finite_position = np.isfinite(position_ned_m).all(axis=1)
-    points = position_ned_m[finite_position]
-    if len(points):
-        start = points[0] if previous_position is None else previous_position
-        segments = np.stack((np.vstack((start, points[:-1])), points), axis=1)
-        send(FLOWN_PATH, finite_position,
-             lambda m: rr.LineStrips3D.columns(strips=segments))  # (k, 2, 3)
-        previous_position = points[-1]
-    else:
-        rows[FLOWN_PATH] = 0
-    if quaternion_wxyz is None:
-        send(VEHICLE, finite_position,
-             lambda m: rr.Transform3D.columns(translation=position_ned_m[m]))
-    else:
-        pose = finite_position & np.isfinite(quaternion_wxyz).all(axis=1)
-        send(VEHICLE, pose, lambda m: rr.Transform3D.columns(
-            translation=position_ned_m[m],
-            quaternion=quaternion_wxyz_to_rerun_xyzw(quaternion_wxyz[m])))
-    send(SETPOINT, np.isfinite(setpoint_ned_m).all(axis=1),
-         lambda m: rr.Points3D.columns(positions=setpoint_ned_m[m]).partition([1] * int(m.sum())))
-    for i, axis in enumerate("xyz"):
-        send(ERRORS[axis], np.isfinite(error_ned_m[:, i]),
-             lambda m, i=i: rr.Scalars.columns(scalars=error_ned_m[m, i]))
-    send(ERRORS["yaw"], np.isfinite(yaw_error_rad),
-         lambda m: rr.Scalars.columns(scalars=yaw_error_rad[m]))
-    return rows, previous_position
 
 
 def _describe(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}"[:240]
-
-
-def _viewer_reachable(address: tuple[str, int]) -> bool:
-    try:
-        with socket.create_connection(address, timeout=_PROBE_TIMEOUT_S):
-            return True
-    except OSError:
-        return False
-
-
-def _start_sink(rec, rr, sink: RerunSink, blueprint, *, probe: bool) -> tuple[bool, str]:
-    """Attach ``sink`` to ``rec``; returns (ready, target). ``probe``: for viewer sinks,
-    first check that the viewer's port answers (rerun's client blocks 5 s when it does not)."""
-    if sink.kind is SinkKind.SAVE:
-        rec.save(sink.path, default_blueprint=blueprint)
-        return True, str(sink.path)
-    if sink.kind is SinkKind.SERVE:
-        url = rec.serve_grpc(grpc_port=sink.port, default_blueprint=blueprint,
-                             server_memory_limit="512MiB")
-        return True, url or sink.target
-    address = sink.probe_address()
-    if probe and address is not None and not _viewer_reachable(address):
-        return False, sink.target
-    url = sink.target if sink.kind is SinkKind.SPAWN else str(sink.url)
-    rec.connect_grpc(url, default_blueprint=blueprint)
-    return True, url
-
-
-def _spawn_viewer(rr, rec, sink: RerunSink) -> None:
-    """Start a local viewer (the binary shipped in the rerun-sdk wheel when found)."""
-    executable = None
-    try:
-        cli = importlib.import_module("rerun_cli")
-        candidate = Path(cli.__file__).with_name("rerun")
-        executable = str(candidate) if candidate.exists() else None
-    except ImportError:
-        pass
-    rr.spawn(port=int(sink.port or DEFAULT_PORT), connect=False, recording=rec,
-             executable_path=executable, hide_welcome_screen=True)
 
 
 _OPEN_VIEWS: set[LiveView] = set()
@@ -520,11 +225,11 @@ class LiveView:
         try:
             rec = rr.RecordingStream(APPLICATION_ID)
             rec.send_recording_name(self.name)
-            _log_static(rec, rr, self._reference)  # buffered until the sink is attached
+            log_static(rec, rr, self._reference)  # buffered until the sink is attached
             blueprint = default_blueprint(importlib.import_module("rerun.blueprint"))
             if self.sink.kind is SinkKind.SPAWN:
-                _spawn_viewer(rr, rec, self.sink)
-            ready, self.target = _start_sink(rec, rr, self.sink, blueprint, probe=True)
+                spawn_viewer(rr, rec, self.sink)
+            ready, self.target = start_sink(rec, rr, self.sink, blueprint, probe=True)
             if not ready:
                 self._note_text(f"no Rerun viewer at {self.target}; samples are dropped "
                                 "until one answers")
@@ -540,7 +245,7 @@ class LiveView:
                     and time.monotonic() >= next_probe):
                 next_probe = time.monotonic() + _PROBE_INTERVAL_S
                 try:
-                    ready, self.target = _start_sink(rec, rr, self.sink, blueprint,
+                    ready, self.target = start_sink(rec, rr, self.sink, blueprint,
                                                      probe=True)
                 except Exception as exc:
                     self._note(exc)
@@ -582,7 +287,7 @@ class LiveView:
         if samples:
             try:
                 data = _as_array(samples)
-                rows, previous = _send_samples(
+                rows, previous = send_samples(
                     rec, rr, data[:, 0], data[:, 1:4], data[:, 4:8], data[:, 8:11],
                     data[:, 11:14], data[:, 14], previous)
                 sent = len(data)
@@ -702,14 +407,14 @@ def log_recorded_flight(spec: str, *, name: str, t_s, position_ned_m, setpoint_n
     errors: list[str] = []
     try:
         rec.send_recording_name(str(name))
-        _log_static(rec, rr, reference_path_ned_m)
+        log_static(rec, rr, reference_path_ned_m)
         if sink.kind is SinkKind.SPAWN:
-            _spawn_viewer(rr, rec, sink)
-        ready, target = _start_sink(rec, rr, sink, default_blueprint(rrb), probe=True)
+            spawn_viewer(rr, rec, sink)
+        ready, target = start_sink(rec, rr, sink, default_blueprint(rrb), probe=True)
         if not ready:
             raise RcacError(f"--rerun {spec}: no Rerun viewer answers at {target} "
                             "(start one with `rerun`, or use spawn or save:FILE.rrd)")
-        rows, _ = _send_samples(rec, rr, t, position, quaternion, setpoint, error, yaw, None)
+        rows, _ = send_samples(rec, rr, t, position, quaternion, setpoint, error, yaw, None)
         if on_ready is not None:
             on_ready(target)
         if sink.kind is SinkKind.SERVE:
