@@ -153,7 +153,7 @@ def test_live_view_saves_a_recording_that_rerun_verifies(tmp_path):
         view.sample(t[i], position[i], quaternion[i], setpoint[i], error[i], 0.01 * i)
         if i in (0, 700):
             view.event(t[i], f"mode {i}")
-    report = view.close()
+    report = view.close(timeout_s=10.0)  # content, not timing: a loaded machine is slow
     assert report["sent"] == n and report["dropped"] == 0 and report["errors"] == []
     assert report["events_sent"] == 2
 
@@ -191,7 +191,7 @@ def test_two_views_at_once_keep_their_own_streams(tmp_path):
         views[0].sample(t[i], position[i], quaternion[i], setpoint[i], position[i], 0.0)
         if i < 100:
             views[1].sample(t[i], position[i], quaternion[i], setpoint[i], position[i], 0.0)
-    assert [v.close()["sent"] for v in views] == [300, 100]
+    assert [v.close(timeout_s=10.0)["sent"] for v in views] == [300, 100]
     assert _rows(tmp_path / "1.rrd")[ERRORS["x"]] == 300
     assert _rows(tmp_path / "2.rrd")[ERRORS["x"]] == 100
 
@@ -290,7 +290,7 @@ def test_bad_samples_are_counted_not_raised(tmp_path):
     view.sample(0.0, [0.0, 0.0], [1, 0, 0, 0], [0, 0, 0], [0, 0, 0], 0.0)  # short position
     view.sample(0.1, None, [1, 0, 0, 0], [0, 0, 0], [0, 0, 0], 0.0)
     view.sample(0.2, [0, 0, -1], [1, 0, 0, 0], [0, 0, -1], [0, 0, 0], 0.0)
-    report = view.close()
+    report = view.close(timeout_s=10.0)
     assert (report["sent"], report["dropped"]) == (1, 2)
     assert any("15" in e for e in report["errors"]) and len(report["errors"]) == 2
 
