@@ -25,13 +25,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     learn.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                        help="run length [s] (default: the mission's duration_s, 100 s)")
     learn.add_argument("--hyperparameters", default="default", metavar="NAME|PATH",
-                       help="preset (default, paper, paper-literal) or a .toml file")
+                       help="preset (default, paper, paper-literal, paper-reproduction) or a "
+                       ".toml file")
     learn.add_argument("--vehicle", default="paper", metavar="NAME|PATH",
                        help="source vehicle profile: paper (default), x500, sih-quadx or a "
                        "vehicle .toml file")
-    learn.add_argument("--integrator", choices=("dopri5", "rk4"), default="dopri5",
+    learn.add_argument("--integrator", choices=("dopri5", "rk4", "ode45"), default="dopri5",
                        help="dopri5: adaptive Dormand-Prince 5(4), rtol 1e-8 (default); "
-                       "rk4: fixed-step RK4")
+                       "rk4: fixed-step RK4 (MATLAB's ode4); ode45: Dormand-Prince at "
+                       "MATLAB's defaults (RelTol 1e-3, AbsTol 1e-6, max step duration/50)")
     learn.add_argument("--step", type=positive_seconds, default=0.01, metavar="S",
                        help="rk4 step [s] (default 0.01); an rk4 run of more than 1e+07 "
                        "steps is refused")

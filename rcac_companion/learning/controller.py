@@ -16,7 +16,11 @@ only in SI units).
 
 Every option that changes the law is a field of :class:`ControllerOptions`. The defaults
 reproduce the paper's law: gravity feed-forward on (without it the z gains start at zero, F_d
-is horizontal and the vehicle tumbles), no velocity feed-forward, thrust = |F_d|, no limits.
+is horizontal and the vehicle tumbles), no velocity feed-forward, thrust = |F_d|, no limits,
+inner loops in SI units (errors in rad, rates as Euler angle rates, output torque in N m).
+The inner-loop unit options exist to test readings of the paper's inner loop
+(docs/reproduction.md); gains learned with them are only meaningful under the same options,
+which the gains file records and the flight law (:func:`ppi_update`) applies.
 """
 
 from __future__ import annotations
@@ -48,10 +52,38 @@ class ThrustMode(Enum):
             raise ValueError(f"unknown thrust_mode {value!r}; choices: {choices}") from None
 
 
-# Indices of the option vector handed to the compiled closed loop.
+class InnerRates(Enum):
+    """Which rate the inner loops use as y' (in e_v = k_p1 e - y')."""
+
+    EULER = "euler"
+    """Euler angle rates S(Theta) w (the 3-2-1 angles' own derivatives)."""
+    BODY = "body"
+    """Body rates w (FRD), as a gyro measures them (PX4's rate loop)."""
+
+    @classmethod
+    def parse(cls, value: str) -> InnerRates:
+        try:
+            return cls(value)
+        except ValueError:
+            choices = ", ".join(m.value for m in cls)
+            raise ValueError(f"unknown inner_rates {value!r}; choices: {choices}") from None
+
+
+INNER_ANGLE_UNITS = {"rad": 1.0, "deg": 180.0 / math.pi}
+"""Units of the inner loops' errors and rates, and the factor from rad (rad/s) to them."""
+
+# Indices of the option vector handed to the compiled closed loops.
 OPT_GRAVITY_FF, OPT_VELOCITY_FF, OPT_PROJECTED, OPT_MAX_THRUST, OPT_MAX_TILT = 0, 1, 2, 3, 4
-OPT_MAX_TORQUE = 5  # three entries
-OPT_SIZE = 8
+OPT_MAX_TORQUE = 5       # three entries
+OPT_ANGLE_SCALE = 8      # inner errors and rates: value in the law's unit per rad (rad/s)
+OPT_BODY_RATES = 9       # 1: y' of the inner loops is the body rate, 0: the Euler rate
+OPT_TORQUE_SCALE = 10    # three entries: torque [N m] applied per unit of the inner u
+# Entries of the learning run's setup (not the law; filled by the learning closed loop,
+# neutral here, so the flight law never sees them): see learning.setup.LearningSetup.
+OPT_YAW_STEP = 13        # yaw reference step [rad] ...
+OPT_YAW_STEP_T = 14      # ... from this time on [s]
+OPT_GAIN_SCALE = 15      # gains applied = this x theta* (1: the exact minimizer)
+OPT_SIZE = 16
 
 
 @dataclass(frozen=True)
@@ -65,6 +97,12 @@ class ControllerOptions:
         max_thrust_n: upper thrust limit [N], or None for none.
         max_tilt_deg: limit of the desired tilt from vertical [deg], or None.
         max_torque_nm: per-axis body torque limits (x, y, z) [N m], or None.
+        inner_angle_unit: unit of the inner loops' errors e [rad or deg] and rates y'
+            [rad/s or deg/s] (so of Phi and z), a key of :data:`INNER_ANGLE_UNITS`.
+        inner_rates: y' of the inner loops, see :class:`InnerRates`.
+        inner_torque_scale: torque [N m] applied per unit of the inner loops' u, per body
+            axis (x, y, z); (1, 1, 1) means u is the torque in N m; J's diagonal means u
+            is an angular acceleration [rad/s^2].
     """
 
     gravity_feedforward: bool = True
@@ -73,6 +111,9 @@ class ControllerOptions:
     max_thrust_n: float | None = None
     max_tilt_deg: float | None = None
     max_torque_nm: tuple[float, float, float] | None = field(default=None)
+    inner_angle_unit: str = "rad"
+    inner_rates: InnerRates = InnerRates.EULER
+    inner_torque_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
         if self.max_thrust_n is not None and not self.max_thrust_n > 0.0:
@@ -83,6 +124,13 @@ class ControllerOptions:
             len(self.max_torque_nm) != 3 or not all(t > 0.0 for t in self.max_torque_nm)
         ):
             raise ValueError(f"max_torque_nm needs three positive limits, got {self.max_torque_nm}")
+        if self.inner_angle_unit not in INNER_ANGLE_UNITS:
+            raise ValueError(f"unknown inner_angle_unit {self.inner_angle_unit!r}; choices: "
+                             f"{', '.join(INNER_ANGLE_UNITS)}")
+        scale = self.inner_torque_scale
+        if len(scale) != 3 or not all(math.isfinite(v) and 1e-6 <= v <= 1e6 for v in scale):
+            raise ValueError(f"inner_torque_scale needs three numbers in [1e-06, 1e+06], got "
+                             f"{list(scale)}")
 
     def as_array(self) -> np.ndarray:
         """The option vector of the compiled closed loop (inf means no limit)."""
@@ -96,6 +144,10 @@ class ControllerOptions:
             opts[OPT_MAX_TILT] = math.radians(self.max_tilt_deg)
         if self.max_torque_nm is not None:
             opts[OPT_MAX_TORQUE:OPT_MAX_TORQUE + 3] = self.max_torque_nm
+        opts[OPT_ANGLE_SCALE] = INNER_ANGLE_UNITS[self.inner_angle_unit]
+        opts[OPT_BODY_RATES] = float(self.inner_rates is InnerRates.BODY)
+        opts[OPT_TORQUE_SCALE:OPT_TORQUE_SCALE + 3] = self.inner_torque_scale
+        opts[OPT_YAW_STEP], opts[OPT_YAW_STEP_T], opts[OPT_GAIN_SCALE] = 0.0, 0.0, 1.0
         return opts
 
     def as_dict(self) -> dict:
@@ -111,7 +163,29 @@ class ControllerOptions:
             d["max_tilt_deg"] = self.max_tilt_deg
         if self.max_torque_nm is not None:
             d["max_torque_nm"] = list(self.max_torque_nm)
+        # The inner-loop unit options only when they differ from SI, so files written
+        # before they existed and files written with the defaults read the same.
+        if self.inner_angle_unit != "rad":
+            d["inner_angle_unit"] = self.inner_angle_unit
+        if self.inner_rates is not InnerRates.EULER:
+            d["inner_rates"] = self.inner_rates.value
+        if tuple(self.inner_torque_scale) != (1.0, 1.0, 1.0):
+            d["inner_torque_scale"] = list(self.inner_torque_scale)
         return d
+
+
+@njit(cache=True, inline="always")
+def inner_measurements(roll, pitch, p, q, r, opts):
+    """The inner loops' rates y' in the law's unit: Euler angle rates ``S(Theta) w`` or the
+    body rates ``w = (p, q, r)`` [rad/s], times ``opts[OPT_ANGLE_SCALE]``."""
+    if opts[OPT_BODY_RATES] > 0.5:
+        rates = (p, q, r)
+    else:
+        rates = euler321_rates(roll, pitch, p, q, r)
+    c = opts[OPT_ANGLE_SCALE]
+    if c == 1.0:  # SI: no multiplication, so the default law is bit-identical to before
+        return rates
+    return (c * rates[0], c * rates[1], c * rates[2])
 
 
 @njit(cache=True, inline="always")
@@ -163,6 +237,22 @@ def force_to_attitude(fx, fy, fz, yaw, r13, r23, r33, projected, max_tilt):
     return thrust, roll_d, pitch_d
 
 
+@njit(cache=True, inline="always")
+def inner_error(difference_rad, opts):
+    """The inner loop's error e in the law's unit from ``wanted - angle`` [rad] (wrapped to
+    (-pi, pi] first)."""
+    e = wrap_pi(difference_rad)
+    c = opts[OPT_ANGLE_SCALE]
+    return e if c == 1.0 else c * e
+
+
+@njit(cache=True, inline="always")
+def inner_torque(u, axis, opts):
+    """Torque [N m] about body ``axis`` (0, 1, 2) from the inner loop's output ``u``."""
+    s = opts[OPT_TORQUE_SCALE + axis]
+    return u if s == 1.0 else s * u
+
+
 # ---------------------------------------------------------------- the law in discrete time
 # memory of :func:`ppi_update`
 M_INT, M_THRUST, M_ROLL_D, M_PITCH_D, M_TORQUE = 0, 6, 7, 8, 9
@@ -204,16 +294,16 @@ def ppi_update(tick, pos_every, dt, meas, ref, gains, opts, mass, gravity, rotor
         mem[M_THRUST] = min(thrust, opts[OPT_MAX_THRUST])
         mem[M_ROLL_D], mem[M_PITCH_D] = roll_d, pitch_d
     roll, pitch, yaw = rotation_to_euler321(rot[0], rot[3], rot[6], rot[7], rot[8])
-    rates = euler321_rates(roll, pitch, meas[10], meas[11], meas[12])
+    rates = inner_measurements(roll, pitch, meas[10], meas[11], meas[12], opts)
     angles = (roll, pitch, yaw)
     wanted = (mem[M_ROLL_D], mem[M_PITCH_D], ref[6])
     for i in range(3):
-        e = wrap_pi(wanted[i] - angles[i])
+        e = inner_error(wanted[i] - angles[i], opts)
         tau, e_v = ppi_loop(gains[3 + i, 0], gains[3 + i, 1], gains[3 + i, 2], e, rates[i],
                             mem[M_INT + 3 + i], 0.0)
         mem[M_INT + 3 + i] += e_v * dt
         lim = opts[OPT_MAX_TORQUE + i]
-        mem[M_TORQUE + i] = max(-lim, min(lim, tau))
+        mem[M_TORQUE + i] = max(-lim, min(lim, inner_torque(tau, i, opts)))
     for r in range(rotor_from_wrench.shape[0]):
         fr = (rotor_from_wrench[r, 0] * mem[M_THRUST] + rotor_from_wrench[r, 1] * mem[M_TORQUE]
               + rotor_from_wrench[r, 2] * mem[M_TORQUE + 1]

@@ -19,10 +19,18 @@ the origin (:data:`MAX_FILTER_ORDER`, :data:`MAX_POLE_RAD_S`; the paper's are 0.
 the adaptive step shrinks to about 3/|pole| (measured: a pole at 1e5 rad/s took 30,000
 recorded steps per second of run, so 3e6 steps and about 2.5 GB of record for 100 s).
 
-The ``[controller]`` table holds :class:`~rcac_companion.learning.controller.ControllerOptions`.
+The ``[controller]`` table holds :class:`~rcac_companion.learning.controller.ControllerOptions`
+(the law, including the inner loops' units: ``inner_angle_unit = "rad" | "deg"``,
+``inner_rates = "euler" | "body"``, ``inner_torque_scale = s`` or ``[sx, sy, sz]``); the
+optional ``[setup]`` table holds :class:`~rcac_companion.learning.setup.LearningSetup` (the
+learning run's start and RCAC reading: ``initial_euler_deg = [roll, pitch, yaw]``,
+``yaw_step_deg``, ``yaw_step_s``, ``gain_scale``). Both tables' defaults are this
+project's run; docs/reproduction.md tests each field against the paper's gain table.
 
 Presets shipped with the package: ``default`` (meets the learning thresholds), ``paper``
-(the paper's table, p0 read as R_theta) and ``paper-literal`` (p0 read as P(0)).
+(the paper's table, p0 read as R_theta), ``paper-literal`` (p0 read as P(0)) and
+``paper-reproduction`` (the closest setup to the paper's gain table that
+docs/reproduction.md found).
 """
 
 from __future__ import annotations
@@ -35,12 +43,18 @@ import numpy as np
 
 from rcac_companion.errors import HyperparameterError
 from rcac_companion.gains import LOOPS
-from rcac_companion.learning.controller import ControllerOptions, ThrustMode
+from rcac_companion.learning.controller import (
+    INNER_ANGLE_UNITS,
+    ControllerOptions,
+    InnerRates,
+    ThrustMode,
+)
 from sim.toml_fields import REQUIRED, Fields, read_toml
 
 __all__ = ["HyperparameterError", "Hyperparameters", "LoopHyperparameters", "PRESETS",
            "controller_options", "filter_arrays", "load_hyperparameters", "preset_path"]
 from rcac_companion.learning.rcac import realize_filter
+from rcac_companion.learning.setup import LearningSetup
 
 PRESETS = ("default", "paper", "paper-literal")
 P0_READINGS = ("r_theta", "covariance")
@@ -86,6 +100,7 @@ class Hyperparameters:
         p0_reading: how the file's ``p0`` entries were read (see module docstring).
         loops: per-loop settings keyed by loop name (x, y, z, roll, pitch, yaw).
         controller: options of the P-PI law.
+        setup: the learning run's start and RCAC reading (``[setup]``).
     """
 
     name: str
@@ -94,10 +109,11 @@ class Hyperparameters:
     p0_reading: str
     loops: dict[str, LoopHyperparameters]
     controller: ControllerOptions
+    setup: LearningSetup = LearningSetup()
 
     def as_dict(self) -> dict:
         """Plain data, with R_theta resolved, for a gains file's provenance."""
-        return {
+        d = {
             "name": self.name,
             "source": self.source,
             "description": self.description,
@@ -105,6 +121,9 @@ class Hyperparameters:
             "loops": {k: v.as_dict() for k, v in self.loops.items()},
             "controller": self.controller.as_dict(),
         }
+        if not self.setup.is_default:  # gains files of the default run read as before
+            d["setup"] = self.setup.as_dict()
+        return d
 
 
 def _read_loop(f: Fields, p0_reading: str) -> LoopHyperparameters:
@@ -166,12 +185,43 @@ def _read_controller(f: Fields | None) -> ControllerOptions:
         max_thrust_n=f.number("max_thrust_n"),
         max_tilt_deg=f.number("max_tilt_deg"),
         max_torque_nm=f.numbers("max_torque_nm", length=3),
+        inner_angle_unit=f.string("inner_angle_unit", "rad", choices=tuple(INNER_ANGLE_UNITS)),
+        inner_rates=InnerRates(f.string("inner_rates", "euler",
+                                        choices=tuple(m.value for m in InnerRates))),
+        inner_torque_scale=_three(f, "inner_torque_scale", 1.0),
     )
     f.finish()
     if kwargs["max_torque_nm"] is not None:
         kwargs["max_torque_nm"] = tuple(kwargs["max_torque_nm"])
     try:
         return ControllerOptions(**kwargs)
+    except ValueError as exc:
+        raise f.error(f"{f.where}: {exc}") from None
+
+
+def _three(f: Fields, key: str, default: float) -> tuple[float, float, float]:
+    """A number (the same for the three axes) or a list of three numbers."""
+    value = f.raw(key)
+    if value is None:
+        return (default,) * 3
+    if isinstance(value, list):
+        return tuple(f.numbers(key, length=3, positive=True))
+    return (f.number(key, positive=True),) * 3
+
+
+def _read_setup(f: Fields | None) -> LearningSetup:
+    if f is None:
+        return LearningSetup()
+    angles = f.numbers("initial_euler_deg", [0.0, 0.0, 0.0], length=3)
+    kwargs = dict(
+        initial_euler_deg=tuple(angles),
+        yaw_step_deg=f.number("yaw_step_deg", 0.0),
+        yaw_step_s=f.number("yaw_step_s", 0.0),
+        gain_scale=f.number("gain_scale", 1.0, positive=True),
+    )
+    f.finish()
+    try:
+        return LearningSetup(**kwargs)
     except ValueError as exc:
         raise f.error(f"{f.where}: {exc}") from None
 
@@ -188,7 +238,7 @@ def preset_path(name: str) -> Path:
 
 
 def load_hyperparameters(name_or_path: str) -> Hyperparameters:
-    """Load a preset by name (``default``, ``paper``, ``paper-literal``) or a TOML file."""
+    """Load a preset by name (one of :data:`PRESETS`) or a TOML file."""
     if name_or_path in PRESETS:
         path, source = preset_path(name_or_path), name_or_path
     else:
@@ -205,12 +255,13 @@ def load_hyperparameters(name_or_path: str) -> Hyperparameters:
     p0_reading = top.string("p0_reading", "r_theta", choices=P0_READINGS)
     loops_f = top.table_of("loops", REQUIRED)
     controller = _read_controller(top.table_of("controller"))
+    setup = _read_setup(top.table_of("setup"))
     top.finish()
     loops = {}
     for loop in LOOPS:
         loops[loop] = _read_loop(loops_f.table_of(loop, REQUIRED), p0_reading)
     loops_f.finish()
-    return Hyperparameters(name, source, description, p0_reading, loops, controller)
+    return Hyperparameters(name, source, description, p0_reading, loops, controller, setup)
 
 
 def filter_arrays(hp: Hyperparameters) -> tuple[np.ndarray, ...]:

@@ -31,13 +31,19 @@ from numba import njit
 from rcac_companion.errors import DivergedError
 from rcac_companion.gains import LOOPS
 from rcac_companion.learning.controller import (
+    OPT_GAIN_SCALE,
     OPT_GRAVITY_FF,
     OPT_MAX_THRUST,
     OPT_MAX_TILT,
     OPT_MAX_TORQUE,
     OPT_PROJECTED,
     OPT_VELOCITY_FF,
+    OPT_YAW_STEP,
+    OPT_YAW_STEP_T,
     force_to_attitude,
+    inner_error,
+    inner_measurements,
+    inner_torque,
     ppi_loop,
 )
 from rcac_companion.learning.hyperparameters import Hyperparameters, filter_arrays
@@ -45,7 +51,7 @@ from rcac_companion.learning.rcac import block_size, rcac_derivative, rcac_gains
 from rcac_companion.missions import Mission, reference
 from sim.rigid_body import STATE_SIZE as BODY_SIZE
 from sim.rigid_body import normalize_quaternion, rigid_body_derivative
-from sim.rotations import euler321_rates, quat_to_rotation, rotation_to_euler321, wrap_pi
+from sim.rotations import quat_to_rotation, rotation_to_euler321
 from sim.vehicle_profile import VehicleProfile
 
 N_GAINS = 3
@@ -56,8 +62,8 @@ RCAC_START = INTEG + 6
 OUT_THETA = 0        # 18: [k_p1, k_p2, k_i] per loop
 OUT_PHI = 18         # 18: [e, e_v, int e_v] per loop
 OUT_FILT = 36        # 24: [Phi_f (3), u_f] per loop
-OUT_Z = 60           # 6: z = y - r per loop (rad for the inner loops)
-OUT_U = 66           # 6: u = Phi theta per loop (N for outer, N m for inner), before limits
+OUT_Z = 60           # 6: z = y - r per loop (inner: in the law's angle unit, rad by default)
+OUT_U = 66           # 6: u = Phi theta per loop (N outer; inner N m x 1/inner_torque_scale)
 OUT_THRUST = 72      # 1: thrust applied [N]
 OUT_TORQUE = 73      # 3: torque applied [N m], body FRD
 OUT_EULER = 76       # 3: roll, pitch, yaw [rad]
@@ -79,10 +85,16 @@ RATE_BOUND_RAD_S = 1.0e2   # stopping early keeps diverging runs cheap (they cos
 def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
                     r_z, r_theta, adapt, fixed_theta, work):
     """Derivative of the closed-loop state ``x`` at time ``t`` [s] into ``dx``; the signals of
-    this evaluation go to ``out`` (layout OUT_*). ``plant = [m, Jxx, Jyy, Jzz, g]``."""
+    this evaluation go to ``out`` (layout OUT_*). ``plant = [m, Jxx, Jyy, Jzz, g]``;
+    ``opts`` is the controller's option vector with the learning setup's entries filled in
+    (:meth:`rcac_companion.learning.setup.LearningSetup.apply`)."""
+    gain_scale = opts[OPT_GAIN_SCALE]
     for i in range(6):
         if adapt:
             rcac_gains(x, offs[i], N_GAINS, nf[i], r_theta[i], out, OUT_THETA + 3 * i, work)
+            if gain_scale != 1.0:  # a reading of the paper's printed minimizer (setup.py)
+                for j in range(3):
+                    out[OUT_THETA + 3 * i + j] *= gain_scale
         else:
             for j in range(3):
                 out[OUT_THETA + 3 * i + j] = fixed_theta[i, j]
@@ -92,7 +104,10 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
     mass, jxx, jyy, jzz, g = plant[0], plant[1], plant[2], plant[3], plant[4]
     rot = quat_to_rotation(x[6], x[7], x[8], x[9])
     roll, pitch, yaw = rotation_to_euler321(rot[0], rot[3], rot[6], rot[7], rot[8])
-    rates = euler321_rates(roll, pitch, x[10], x[11], x[12])
+    rates = inner_measurements(roll, pitch, x[10], x[11], x[12], opts)
+    yaw_r = yaw_ref
+    if opts[OPT_YAW_STEP] != 0.0 and t >= opts[OPT_YAW_STEP_T]:
+        yaw_r = yaw_ref + opts[OPT_YAW_STEP]
     use_vff = opts[OPT_VELOCITY_FF] > 0.5
     for i in range(3):
         o = OUT_THETA + 3 * i
@@ -111,14 +126,14 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
     fy = out[OUT_U + 1]
     fz = out[OUT_U + 2] - mass * g * opts[OPT_GRAVITY_FF]
     thrust, roll_d, pitch_d = force_to_attitude(
-        fx, fy, fz, yaw_ref, rot[2], rot[5], rot[8], opts[OPT_PROJECTED] > 0.5, opts[OPT_MAX_TILT]
+        fx, fy, fz, yaw_r, rot[2], rot[5], rot[8], opts[OPT_PROJECTED] > 0.5, opts[OPT_MAX_TILT]
     )
     thrust = min(thrust, opts[OPT_MAX_THRUST])
     angles = (roll, pitch, yaw)
-    wanted = (roll_d, pitch_d, yaw_ref)
+    wanted = (roll_d, pitch_d, yaw_r)
     for i in range(3):
         o = OUT_THETA + 9 + 3 * i
-        e = wrap_pi(wanted[i] - angles[i])
+        e = inner_error(wanted[i] - angles[i], opts)
         u, e_v = ppi_loop(out[o], out[o + 1], out[o + 2], e, rates[i], x[INTEG + 3 + i], 0.0)
         out[OUT_PHI + 9 + 3 * i] = e
         out[OUT_PHI + 9 + 3 * i + 1] = e_v
@@ -129,7 +144,7 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
         out[OUT_EULER_REF + i] = wanted[i]
         dx[INTEG + 3 + i] = e_v
         lim = opts[OPT_MAX_TORQUE + i]
-        out[OUT_TORQUE + i] = max(-lim, min(lim, u))
+        out[OUT_TORQUE + i] = max(-lim, min(lim, inner_torque(u, i, opts)))
     out[OUT_THRUST] = thrust
     out[OUT_FORCE] = fx
     out[OUT_FORCE + 1] = fy
@@ -253,11 +268,12 @@ def _record_row(hist, row, t, x, out):
 
 
 @njit(cache=True)
-def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max, hist, row0,
-                     stages, stage_h, srow0, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf,
-                     offs, r_z, r_theta, adapt, fixed_theta):
+def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max, max_norm,
+                     hist, row0, stages, stage_h, srow0, plant, opts, kind, traj, yaw_ref, fa,
+                     fb, fc, nf, offs, r_z, r_theta, adapt, fixed_theta):
     """Advance ``x`` in place from ``t`` towards ``t_end`` [s] with adaptive Dormand-Prince
-    5(4) (local extrapolation, error norm as scipy's RK45: RMS of err / (atol + rtol |x|)).
+    5(4) (local extrapolation, error norm as scipy's RK45: RMS of err / (atol + rtol |x|);
+    with ``max_norm`` the largest of them, as MATLAB's ode45).
 
     It returns after the first accepted step that reaches ``t_pause`` (for progress
     reports); steps are never shortened for a pause, only to land on ``t_end``, and the
@@ -340,8 +356,11 @@ def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max
             e = h * (DP_E1 * k1[j] + DP_E3 * k3[j] + DP_E4 * k4[j] + DP_E5 * k5[j]
                      + DP_E6 * k6[j] + DP_E7 * k7[j])
             scale = atol + rtol * max(abs(x[j]), abs(xn[j]))
-            acc += (e / scale) ** 2
-        err = math.sqrt(acc / n)
+            if max_norm:
+                acc = max(acc, abs(e / scale))
+            else:
+                acc += (e / scale) ** 2
+        err = acc if max_norm else math.sqrt(acc / n)
         if not math.isfinite(err):
             err = 1e10
         if err <= 1.0:
@@ -408,7 +427,8 @@ class ClosedLoop:
         plant = np.array([v.mass_kg, *v.inertia_kg_m2, v.gravity_m_s2])
         fixed = np.zeros((6, 3)) if self.fixed_gains is None else np.asarray(
             self.fixed_gains, dtype=np.float64).reshape(6, 3)
-        return (plant, self.hyperparameters.controller.as_array(), int(self.mission.kind),
+        opts = self.hyperparameters.setup.apply(self.hyperparameters.controller.as_array())
+        return (plant, opts, int(self.mission.kind),
                 self.mission.params, float(self.mission.yaw_rad), fa, fb, fc, orders, offs,
                 r_z, r_theta, self.adapt, fixed)
 
@@ -417,9 +437,14 @@ class ClosedLoop:
         return int(args[9][-1] + block_size(N_GAINS, int(args[8][-1])))
 
     def initial_state(self) -> np.ndarray:
-        """At rest at the origin, level, integrators and CT-RCAC data empty."""
+        """At rest at the origin, integrators and CT-RCAC data empty; level unless the
+        hyperparameters' ``[setup]`` gives an initial attitude."""
         x = np.zeros(self.state_size())
-        x[6] = 1.0
+        setup = self.hyperparameters.setup
+        if setup.initial_euler_deg == (0.0, 0.0, 0.0):
+            x[6] = 1.0
+        else:
+            x[6:10] = setup.initial_quaternion()
         return x
 
     def rhs(self) -> Callable[[float, np.ndarray], np.ndarray]:
@@ -559,9 +584,16 @@ def check_step(duration_s: float, step_s: float, integrator: str = "rk4") -> Non
                          f"{MIN_STEP_S:g} s")
 
 
-INTEGRATORS = ("dopri5", "rk4")
+INTEGRATORS = ("dopri5", "rk4", "ode45")
 """``dopri5``: adaptive Dormand-Prince 5(4) (default; fewest evaluations for a given accuracy,
-see docs/learning.md); ``rk4``: classic fixed-step Runge-Kutta."""
+see docs/learning.md); ``rk4``: classic fixed-step Runge-Kutta (MATLAB's ode4);
+``ode45``: the same Dormand-Prince pair at MATLAB/Simulink's defaults (:data:`ODE45`)."""
+
+ODE45 = {"rtol": 1e-3, "atol": 1e-6, "max_step_fraction": 1.0 / 50.0}
+"""MATLAB/Simulink's variable-step ode45 defaults: RelTol 1e-3, AbsTol 1e-6, the error's
+largest component (not the RMS) against them, and Simulink's 'auto' max step, a fiftieth of
+the run (2 s of a 100-s run). Its step-size controller and first step are ours, not
+MATLAB's: an emulation of the accuracy, not a bit-for-bit copy."""
 
 
 def simulate(
@@ -585,7 +617,9 @@ def simulate(
         duration_s: run length [s] (> 0).
         step_s: ``rk4``: the fixed step [s], rounded so that whole steps fit; ``dopri5``: the
             first step tried.
-        integrator: ``dopri5`` (adaptive, default) or ``rk4`` (fixed step).
+        integrator: ``dopri5`` (adaptive, default), ``rk4`` (fixed step) or ``ode45``
+            (Dormand-Prince at MATLAB's defaults, :data:`ODE45`; overrides rtol, atol and
+            max_step_s).
         rtol, atol: ``dopri5`` local error tolerances (relative, absolute).
         max_step_s: ``dopri5`` largest step [s]; also the coarsest spacing of the record.
         record_step_s: ``rk4`` spacing of the record [s] (a multiple of the step);
@@ -606,12 +640,20 @@ def simulate(
                          f"got {duration_s:g} s")
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choices: {', '.join(INTEGRATORS)}")
-    check_step(duration_s, step_s, integrator)
-    runner = _run_rk4 if integrator == "rk4" else _run_dopri5
+    check_step(duration_s, step_s, "dopri5" if integrator == "ode45" else integrator)
     x = loop.initial_state()
-    status, t_end, hist, stages, weights, step = runner(
-        loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step_s, record_stages,
-        progress, max(1, chunks))
+    if integrator == "rk4":
+        status, t_end, hist, stages, weights, step = _run_rk4(
+            loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step_s, record_stages,
+            progress, max(1, chunks))
+    else:
+        max_norm = integrator == "ode45"
+        if max_norm:
+            rtol, atol = ODE45["rtol"], ODE45["atol"]
+            max_step_s = duration_s * ODE45["max_step_fraction"]
+        status, t_end, hist, stages, weights, step = _run_dopri5(
+            loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step_s, record_stages,
+            progress, max(1, chunks), max_norm)
     if status == STATUS_OK:
         gains = hist[-1, HIST_OUT + OUT_THETA:HIST_OUT + OUT_THETA + 18].reshape(6, 3).copy()
         message = ""
@@ -664,7 +706,7 @@ def _run_rk4(loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step_s,
 
 
 def _run_dopri5(loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step_s,
-                record_stages, progress, chunks):
+                record_stages, progress, chunks, max_norm=False):
     if not (rtol > 0.0 and atol > 0.0 and max_step_s > 0.0):
         raise ValueError("rtol, atol and max_step_s must be positive")
     args = loop.args()
@@ -681,8 +723,8 @@ def _run_dopri5(loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step
             continue
         while True:
             status, t, h, row, srow, _ = dopri5_integrate(
-                x, t, duration_s, t_pause, h, k1, out1, fresh, rtol, atol, max_step_s, hist,
-                row, stages, stage_h, srow, *args)
+                x, t, duration_s, t_pause, h, k1, out1, fresh, rtol, atol, max_step_s,
+                max_norm, hist, row, stages, stage_h, srow, *args)
             fresh = False
             if status != STATUS_BUFFER_FULL:
                 break
@@ -779,6 +821,15 @@ def gains_of_state(loop: ClosedLoop, x: np.ndarray) -> np.ndarray:
     return loop.outputs(0.0, x)[OUT_THETA:OUT_THETA + 18].reshape(6, 3).copy()
 
 
+def _integrator_provenance(integrator: str, step_s: float, duration_s: float) -> str:
+    if integrator == "rk4":
+        return f"fixed-step RK4, step {step_s:g} s"
+    if integrator == "ode45":
+        return (f"adaptive Dormand-Prince 5(4) at MATLAB ode45 defaults: rtol 1e-3, atol 1e-6, "
+                f"max-norm error, max step {duration_s * ODE45['max_step_fraction']:g} s")
+    return "adaptive Dormand-Prince 5(4), rtol 1e-8, atol 1e-10, max step 0.1 s"
+
+
 RMS_WINDOW_S = 20.0
 """Final errors are RMS over the last 20 s of a run."""
 
@@ -813,8 +864,7 @@ def learn_gains(
         "software": f"rcac-companion {__version__}",
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "method": "CT-RCAC, one run from zero gains, ideal 12-dof model",
-        "integrator": (f"fixed-step RK4, step {run.step_s:g} s" if integrator == "rk4" else
-                       "adaptive Dormand-Prince 5(4), rtol 1e-8, atol 1e-10, max step 0.1 s"),
+        "integrator": _integrator_provenance(integrator, run.step_s, duration),
         "duration_s": duration,
         "randomness": "none: the learning run is deterministic",
         "mission": mission.as_dict(),

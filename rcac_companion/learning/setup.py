@@ -1,0 +1,101 @@
+"""The learning run's setup apart from the law: where it starts and what the RCAC applies.
+
+These are readings of the paper's simulation that its text leaves open (docs/reproduction.md
+tests each against its gain table). The defaults are this project's run: start at rest and
+level at the origin, the mission's constant yaw reference, the exact minimizer of J.
+
+- ``initial_euler_deg``: the model's initial 3-2-1 attitude [roll, pitch, yaw] [deg] (the
+  vehicle still at rest at the origin). A yaw different from the reference, or a tilt, gives
+  the inner loops a transient of their own while the outer gains are still zero.
+- ``yaw_step_deg``, ``yaw_step_s``: a yaw reference of its own, the mission's yaw plus a step
+  of ``yaw_step_deg`` [deg] from ``yaw_step_s`` [s] on.
+- ``gain_scale``: the gains applied are ``gain_scale * theta*``. 1 is the exact minimizer of
+  the paper's cost; 2 is the magnitude of the paper's printed ``theta = P b`` with
+  ``b' = 2 Phi_f' R_z (z - u_f)`` (which is ``-2 theta*``; the sign is taken so that the
+  loop is negative feedback, as the printed sign with z = y - r diverges).
+
+In a hyperparameter file they are the optional table ``[setup]`` (see
+:mod:`rcac_companion.learning.hyperparameters`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rcac_companion.learning.controller import OPT_GAIN_SCALE, OPT_YAW_STEP, OPT_YAW_STEP_T
+
+MAX_INITIAL_TILT_DEG = 80.0
+"""Largest initial roll or pitch accepted [deg]: 3-2-1 angles are singular at 90 deg."""
+MAX_GAIN_SCALE = 10.0
+"""Largest ``gain_scale`` accepted (2 is the printed formula's)."""
+
+
+@dataclass(frozen=True)
+class LearningSetup:
+    """Start and RCAC reading of a learning run (module docstring).
+
+    Attributes:
+        initial_euler_deg: initial roll, pitch, yaw [deg], body FRD relative to NED.
+        yaw_step_deg: yaw reference step [deg] added to the mission's yaw ...
+        yaw_step_s: ... from this time [s] on.
+        gain_scale: gains applied per unit of the minimizer theta*.
+    """
+
+    initial_euler_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_step_deg: float = 0.0
+    yaw_step_s: float = 0.0
+    gain_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        angles = self.initial_euler_deg
+        if len(angles) != 3 or not all(math.isfinite(a) for a in angles):
+            raise ValueError(f"initial_euler_deg needs three finite angles, got {list(angles)}")
+        if max(abs(angles[0]), abs(angles[1])) > MAX_INITIAL_TILT_DEG:
+            raise ValueError(f"initial_euler_deg: roll and pitch must be within "
+                             f"+-{MAX_INITIAL_TILT_DEG:g} deg, got {list(angles)}")
+        if not abs(angles[2]) <= 180.0:
+            raise ValueError(f"initial_euler_deg: yaw must be within +-180 deg, got {angles[2]}")
+        if not (math.isfinite(self.yaw_step_deg) and abs(self.yaw_step_deg) <= 180.0):
+            raise ValueError(f"yaw_step_deg must be within +-180 deg, got {self.yaw_step_deg}")
+        if not (math.isfinite(self.yaw_step_s) and self.yaw_step_s >= 0.0):
+            raise ValueError(f"yaw_step_s must be a time >= 0 s, got {self.yaw_step_s}")
+        if not (math.isfinite(self.gain_scale) and 0.0 < self.gain_scale <= MAX_GAIN_SCALE):
+            raise ValueError(f"gain_scale must be in (0, {MAX_GAIN_SCALE:g}], got "
+                             f"{self.gain_scale}")
+
+    @property
+    def is_default(self) -> bool:
+        return self == LearningSetup()
+
+    def initial_quaternion(self) -> np.ndarray:
+        """Unit quaternion (scalar first, body -> NED) of ``initial_euler_deg``."""
+        roll, pitch, yaw = (math.radians(a) / 2.0 for a in self.initial_euler_deg)
+        cr, sr = math.cos(roll), math.sin(roll)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        return np.array([
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ])
+
+    def apply(self, opts: np.ndarray) -> np.ndarray:
+        """A copy of a controller option vector with this setup's entries filled in."""
+        out = opts.copy()
+        out[OPT_YAW_STEP] = math.radians(self.yaw_step_deg)
+        out[OPT_YAW_STEP_T] = self.yaw_step_s
+        out[OPT_GAIN_SCALE] = self.gain_scale
+        return out
+
+    def as_dict(self) -> dict:
+        """Plain data for a gains file's provenance."""
+        return {
+            "initial_euler_deg": list(self.initial_euler_deg),
+            "yaw_step_deg": self.yaw_step_deg,
+            "yaw_step_s": self.yaw_step_s,
+            "gain_scale": self.gain_scale,
+        }
