@@ -78,12 +78,13 @@ OPT_MAX_TORQUE = 5       # three entries
 OPT_ANGLE_SCALE = 8      # inner errors and rates: value in the law's unit per rad (rad/s)
 OPT_BODY_RATES = 9       # 1: y' of the inner loops is the body rate, 0: the Euler rate
 OPT_TORQUE_SCALE = 10    # three entries: torque [N m] applied per unit of the inner u
+OPT_FORCE_SCALE = 16     # three entries: force [N] per unit of the outer u
 # Entries of the learning run's setup (not the law; filled by the learning closed loop,
 # neutral here, so the flight law never sees them): see learning.setup.LearningSetup.
 OPT_YAW_STEP = 13        # yaw reference step [rad] ...
 OPT_YAW_STEP_T = 14      # ... from this time on [s]
 OPT_GAIN_SCALE = 15      # gains applied = this x theta* (1: the exact minimizer)
-OPT_SIZE = 16
+OPT_SIZE = 19
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,9 @@ class ControllerOptions:
         inner_torque_scale: torque [N m] applied per unit of the inner loops' u, per body
             axis (x, y, z); (1, 1, 1) means u is the torque in N m; J's diagonal means u
             is an angular acceleration [rad/s^2].
+        outer_force_scale: force [N] of F_d per unit of the outer loops' u, per axis
+            (north, east, down); (1, 1, 1) means u is the force in N; the mass means u is
+            an acceleration [m/s^2]. The gravity feed-forward is added in N after it.
     """
 
     gravity_feedforward: bool = True
@@ -114,6 +118,7 @@ class ControllerOptions:
     inner_angle_unit: str = "rad"
     inner_rates: InnerRates = InnerRates.EULER
     inner_torque_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    outer_force_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
         if self.max_thrust_n is not None and not self.max_thrust_n > 0.0:
@@ -127,10 +132,12 @@ class ControllerOptions:
         if self.inner_angle_unit not in INNER_ANGLE_UNITS:
             raise ValueError(f"unknown inner_angle_unit {self.inner_angle_unit!r}; choices: "
                              f"{', '.join(INNER_ANGLE_UNITS)}")
-        scale = self.inner_torque_scale
-        if len(scale) != 3 or not all(math.isfinite(v) and 1e-6 <= v <= 1e6 for v in scale):
-            raise ValueError(f"inner_torque_scale needs three numbers in [1e-06, 1e+06], got "
-                             f"{list(scale)}")
+        for key in ("inner_torque_scale", "outer_force_scale"):
+            scale = getattr(self, key)
+            if len(scale) != 3 or not all(math.isfinite(v) and 1e-6 <= v <= 1e6
+                                          for v in scale):
+                raise ValueError(f"{key} needs three numbers in [1e-06, 1e+06], got "
+                                 f"{list(scale)}")
 
     def as_array(self) -> np.ndarray:
         """The option vector of the compiled closed loop (inf means no limit)."""
@@ -147,6 +154,7 @@ class ControllerOptions:
         opts[OPT_ANGLE_SCALE] = INNER_ANGLE_UNITS[self.inner_angle_unit]
         opts[OPT_BODY_RATES] = float(self.inner_rates is InnerRates.BODY)
         opts[OPT_TORQUE_SCALE:OPT_TORQUE_SCALE + 3] = self.inner_torque_scale
+        opts[OPT_FORCE_SCALE:OPT_FORCE_SCALE + 3] = self.outer_force_scale
         opts[OPT_YAW_STEP], opts[OPT_YAW_STEP_T], opts[OPT_GAIN_SCALE] = 0.0, 0.0, 1.0
         return opts
 
@@ -171,6 +179,8 @@ class ControllerOptions:
             d["inner_rates"] = self.inner_rates.value
         if tuple(self.inner_torque_scale) != (1.0, 1.0, 1.0):
             d["inner_torque_scale"] = list(self.inner_torque_scale)
+        if tuple(self.outer_force_scale) != (1.0, 1.0, 1.0):
+            d["outer_force_scale"] = list(self.outer_force_scale)
         return d
 
 
@@ -253,6 +263,13 @@ def inner_torque(u, axis, opts):
     return u if s == 1.0 else s * u
 
 
+@njit(cache=True, inline="always")
+def outer_force(u, axis, opts):
+    """Force [N] along NED ``axis`` (0, 1, 2) from the outer loop's output ``u``."""
+    s = opts[OPT_FORCE_SCALE + axis]
+    return u if s == 1.0 else s * u
+
+
 # ---------------------------------------------------------------- the law in discrete time
 # memory of :func:`ppi_update`
 M_INT, M_THRUST, M_ROLL_D, M_PITCH_D, M_TORQUE = 0, 6, 7, 8, 9
@@ -285,8 +302,9 @@ def ppi_update(tick, pos_every, dt, meas, ref, gains, opts, mass, gravity, rotor
         for i in range(3):
             e = ref[i] - meas[i]
             ff = ref[3 + i] if use_vff else 0.0
-            f[i], e_v = ppi_loop(gains[i, 0], gains[i, 1], gains[i, 2], e, meas[3 + i],
-                                 mem[M_INT + i], ff)
+            u_i, e_v = ppi_loop(gains[i, 0], gains[i, 1], gains[i, 2], e, meas[3 + i],
+                                mem[M_INT + i], ff)
+            f[i] = outer_force(u_i, i, opts)
             mem[M_INT + i] += e_v * dtp
         thrust, roll_d, pitch_d = force_to_attitude(
             f[0], f[1], f[2] - mass * gravity * opts[OPT_GRAVITY_FF], ref[6], rot[2], rot[5],

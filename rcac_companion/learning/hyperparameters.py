@@ -21,7 +21,8 @@ recorded steps per second of run, so 3e6 steps and about 2.5 GB of record for 10
 
 The ``[controller]`` table holds :class:`~rcac_companion.learning.controller.ControllerOptions`
 (the law, including the inner loops' units: ``inner_angle_unit = "rad" | "deg"``,
-``inner_rates = "euler" | "body"``, ``inner_torque_scale = s`` or ``[sx, sy, sz]``); the
+``inner_rates = "euler" | "body"``, ``inner_torque_scale = s`` or ``[sx, sy, sz]``, and
+the outer loops' ``outer_force_scale`` the same way); the
 optional ``[setup]`` table holds :class:`~rcac_companion.learning.setup.LearningSetup` (the
 learning run's start and RCAC reading: ``initial_euler_deg = [roll, pitch, yaw]``,
 ``yaw_step_deg``, ``yaw_step_s``, ``gain_scale``). Both tables' defaults are this
@@ -189,6 +190,7 @@ def _read_controller(f: Fields | None) -> ControllerOptions:
         inner_rates=InnerRates(f.string("inner_rates", "euler",
                                         choices=tuple(m.value for m in InnerRates))),
         inner_torque_scale=_three(f, "inner_torque_scale", 1.0),
+        outer_force_scale=_three(f, "outer_force_scale", 1.0),
     )
     f.finish()
     if kwargs["max_torque_nm"] is not None:

@@ -44,6 +44,7 @@ from rcac_companion.learning.controller import (
     inner_error,
     inner_measurements,
     inner_torque,
+    outer_force,
     ppi_loop,
 )
 from rcac_companion.learning.hyperparameters import Hyperparameters, filter_arrays
@@ -63,7 +64,7 @@ OUT_THETA = 0        # 18: [k_p1, k_p2, k_i] per loop
 OUT_PHI = 18         # 18: [e, e_v, int e_v] per loop
 OUT_FILT = 36        # 24: [Phi_f (3), u_f] per loop
 OUT_Z = 60           # 6: z = y - r per loop (inner: in the law's angle unit, rad by default)
-OUT_U = 66           # 6: u = Phi theta per loop (N outer; inner N m x 1/inner_torque_scale)
+OUT_U = 66           # 6: u = Phi theta per loop (N / outer_force_scale, N m / inner_torque_scale)
 OUT_THRUST = 72      # 1: thrust applied [N]
 OUT_TORQUE = 73      # 3: torque applied [N m], body FRD
 OUT_EULER = 76       # 3: roll, pitch, yaw [rad]
@@ -122,9 +123,9 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
         out[OUT_REF + i] = ref[i]
         out[OUT_REF_RATE + i] = ref_rate[i]
         dx[INTEG + i] = e_v
-    fx = out[OUT_U]
-    fy = out[OUT_U + 1]
-    fz = out[OUT_U + 2] - mass * g * opts[OPT_GRAVITY_FF]
+    fx = outer_force(out[OUT_U], 0, opts)
+    fy = outer_force(out[OUT_U + 1], 1, opts)
+    fz = outer_force(out[OUT_U + 2], 2, opts) - mass * g * opts[OPT_GRAVITY_FF]
     thrust, roll_d, pitch_d = force_to_attitude(
         fx, fy, fz, yaw_r, rot[2], rot[5], rot[8], opts[OPT_PROJECTED] > 0.5, opts[OPT_MAX_TILT]
     )
