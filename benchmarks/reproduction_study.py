@@ -61,8 +61,8 @@ J_DIAG = (0.03, 0.03, 0.05)
 """The paper's inertia [kg m^2]: an inner u in rad/s^2 is J u in N m."""
 MASS_KG = 1.56
 """The paper's mass: an outer u in m/s^2 is m u in N."""
-BEST_FILE = ROOT / "benchmarks" / "reproduction_best.toml"
-"""The best setup found, as a hyperparameter file (variant ``best``)."""
+BEST = "paper-reproduction"
+"""The best setup found, as a preset (variant ``best``)."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,9 @@ class Variant:
         integrator, step_s, duration_s: the learn options.
         missions_down: fly the paper's literal missions in NED: (1, 1, 1) and r3 = w t are
             1 m and 0.1 m/s *down* (gravity along +e3 in its model), not up.
+        helix_on_start: the helix moved so that it starts where the model starts (the
+            paper does not say where its helix run starts; ours starts 1 m off it).
+        base_file: hyperparameter file to start from instead of the ``paper`` preset.
     """
 
     name: str
@@ -88,6 +91,7 @@ class Variant:
     step_s: float = 0.01
     duration_s: float = 100.0
     missions_down: bool = False
+    helix_on_start: bool = False
     base_file: str = ""
 
     def merged(self, other: Variant, name: str | None = None) -> Variant:
@@ -105,6 +109,7 @@ class Variant:
             duration_s=other.duration_s if other.duration_s != defaults.duration_s
             else self.duration_s,
             missions_down=self.missions_down or other.missions_down,
+            helix_on_start=self.helix_on_start or other.helix_on_start,
             base_file=other.base_file or self.base_file,
         )
 
@@ -126,14 +131,16 @@ class Variant:
 
     def mission(self, name: str) -> Mission:
         mission = load_mission(name)
-        if not self.missions_down:
-            return mission
         params = mission.params.copy()
-        if mission.kind is TrajectoryKind.WAYPOINTS:
-            params[4::4] *= -1.0       # d of each point
-        else:
-            params[5] *= -1.0          # climb_m_s: descend
-        return dataclasses.replace(mission, params=params, name=f"{name}-down")
+        if self.missions_down:
+            if mission.kind is TrajectoryKind.WAYPOINTS:
+                params[4::4] *= -1.0       # d of each point
+            else:
+                params[5] *= -1.0          # climb_m_s: descend
+        if self.helix_on_start and mission.kind is TrajectoryKind.HELIX:
+            start = mission.reference(0.0)[0][0]
+            params[0:3] -= start           # center_m: r(0) at the origin
+        return dataclasses.replace(mission, params=params)
 
 
 def log_ratios(gains: np.ndarray, mission: str) -> np.ndarray:
@@ -183,14 +190,14 @@ INNER = ("roll", "pitch", "yaw")
 SINGLE = [
     PAPER_RUN,
     # start and yaw reference: something common to both missions for the inner loops
-    *[Variant(f"yaw0+{a}", f"initial yaw {a} deg off the (zero) reference",
+    *[Variant(f"inityaw{a}", f"initial yaw {a} deg off the (zero) reference",
               setup=(("initial_euler_deg", (0.0, 0.0, float(a))),)) for a in (10, 30, 60, 90)],
-    Variant("yaw0-30", "initial yaw -30 deg off the reference",
+    Variant("inityaw-30", "initial yaw -30 deg off the reference",
             setup=(("initial_euler_deg", (0.0, 0.0, -30.0)),)),
     Variant("tilt3", "initial roll and pitch 3 deg",
             setup=(("initial_euler_deg", (3.0, 3.0, 0.0)),)),
     *[Variant(f"yawstep{a}", f"yaw reference of its own: a {a}-deg step at t = 0",
-              setup=(("yaw_step_deg", float(a)),)) for a in (10, 30, 60, 120)],
+              setup=(("yaw_step_deg", float(a)),)) for a in (10, 12, 15, 18, 20, 30, 60, 120)],
     Variant("yawstep30@50", "yaw reference step of 30 deg at t = 50 s",
             setup=(("yaw_step_deg", 30.0), ("yaw_step_s", 50.0))),
     # units and scaling of the inner loop (and, for comparison, the outer)
@@ -222,8 +229,12 @@ SINGLE = [
     Variant("ode45", "variable-step ode45 at MATLAB defaults (RelTol 1e-3, max step 2 s)",
             integrator="ode45"),
     # the reading of the RCAC table and formula
-    Variant("printed-2x", "gains = 2 theta*, the magnitude of the printed P b",
-            setup=(("gain_scale", 2.0),)),
+    Variant("printed", "the printed minimizer theta = P b, b' = 2 Phi_f' R_z (z - u_f)",
+            setup=(("minimizer", "printed"),)),
+    Variant("z=r-y", "RCAC performance z = r - y (the loops' e) with the exact minimizer",
+            setup=(("performance", "r-y"),)),
+    Variant("printed,z=r-y", "the printed minimizer with z = r - y",
+            setup=(("minimizer", "printed"), ("performance", "r-y"))),
     Variant("inner-p0-literal", "inner loops' P(0) read literally (R_theta = 1e-3)",
             loops=tuple((lp, "r_theta", (1e-3,) * 3) for lp in INNER)),
     Variant("outer-p0-literal", "outer loops' P(0) read literally (R_theta 1e-3, z 1e-5)",
@@ -242,11 +253,12 @@ SINGLE = [
     # direction of the missions and gravity
     Variant("down", "the paper's literal missions in NED: (1, 1, 1) and r3 = w t go down",
             missions_down=True),
+    Variant("helix-on-start", "the helix starts where the model starts (no 1-m initial error)",
+            helix_on_start=True),
     # diagnostic, not a reading of the paper (it has no limits): less tilt, less excitation
     Variant("tilt-limit-10", "diagnostic: desired tilt limited to 10 deg",
             controller=(("max_tilt_deg", 10.0),)),
-    Variant("best", "the best setup found (benchmarks/reproduction_best.toml)",
-            base_file=str(BEST_FILE)),
+    Variant("best", "the paper-reproduction preset: printed,z=r-y + yawstep15", base_file=BEST),
 ]
 
 BY_NAME = {v.name: v for v in SINGLE}
@@ -260,20 +272,22 @@ def combine(*names: str) -> Variant:
 
 
 COMBINATIONS = [
+    # the yaw reference and start on the paper's reading of the RCAC
     ("yawstep30", "down"),
     ("yawstep30", "body-rates"),
     ("yawstep30", "deg"),
-    ("yawstep30", "ode45"),
-    ("yawstep30", "ode4-10ms"),
-    ("yawstep30", "200s"),
     ("yawstep30", "torque-x2"),
-    ("yawstep30", "torque-x3"),
-    ("yawstep30", "inner-p0-literal"),
-    ("yaw0+90", "down"),
+    ("inityaw90", "down"),
     ("deg", "body-rates"),
-    ("deg", "torque-x3"),
-    ("printed-2x", "deg"),
-    ("yawstep30", "deg", "body-rates", "down"),
+    # on the printed minimizer with z = r - y: the yaw excitation ...
+    *[("printed,z=r-y", yaw) for yaw in ("inityaw10", "inityaw30", "inityaw90", "yawstep10",
+                                        "yawstep12", "yawstep15", "yawstep18", "yawstep20",
+                                        "yawstep30", "yawstep60")],
+    # ... and every other hypothesis on top of the best
+    *[("printed,z=r-y", "yawstep15", other) for other in (
+        "down", "helix-on-start", "body-rates", "deg", "torque-x2", "u=accel-outer", "50s",
+        "200s", "ode4-50ms", "ode4-10ms", "ode45", "inner-p0-literal", "inner-rtheta-x0.1",
+        "inner-rtheta-x10")],
 ]
 
 
@@ -282,12 +296,12 @@ def all_variants() -> list[Variant]:
 
 
 def print_table(results: list[dict]) -> None:
-    print(f"{'hypothesis':<34} {'distance':>8} {'waypoint':>8} {'helix':>8} {'max':>6}  worst")
+    print(f"{'hypothesis':<44} {'distance':>8} {'waypoint':>8} {'helix':>8} {'max':>6}  worst")
     for r in results:
         d = r["missions"]
         wp = d.get("waypoint", {}).get("distance", math.inf)
         hx = d.get("helix", {}).get("distance", math.inf)
-        print(f"{r['name']:<34} {r['distance']:8.3f} {wp:8.3f} {hx:8.3f} {r['max_abs']:6.2f}  "
+        print(f"{r['name']:<44} {r['distance']:8.3f} {wp:8.3f} {hx:8.3f} {r['max_abs']:6.2f}  "
               f"{r['worst']}")
 
 

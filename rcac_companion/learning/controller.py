@@ -83,8 +83,9 @@ OPT_FORCE_SCALE = 16     # three entries: force [N] per unit of the outer u
 # neutral here, so the flight law never sees them): see learning.setup.LearningSetup.
 OPT_YAW_STEP = 13        # yaw reference step [rad] ...
 OPT_YAW_STEP_T = 14      # ... from this time on [s]
-OPT_GAIN_SCALE = 15      # gains applied = this x theta* (1: the exact minimizer)
-OPT_SIZE = 19
+OPT_GAIN_SCALE = 15      # gains applied = this x (-A^-1 beta) (1: the exact minimizer)
+OPT_Z_SIGN = 19          # +1: the RCAC's performance variable is z = y - r; -1: r - y
+OPT_SIZE = 20
 
 
 @dataclass(frozen=True)
@@ -156,6 +157,7 @@ class ControllerOptions:
         opts[OPT_TORQUE_SCALE:OPT_TORQUE_SCALE + 3] = self.inner_torque_scale
         opts[OPT_FORCE_SCALE:OPT_FORCE_SCALE + 3] = self.outer_force_scale
         opts[OPT_YAW_STEP], opts[OPT_YAW_STEP_T], opts[OPT_GAIN_SCALE] = 0.0, 0.0, 1.0
+        opts[OPT_Z_SIGN] = 1.0
         return opts
 
     def as_dict(self) -> dict:

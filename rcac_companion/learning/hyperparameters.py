@@ -25,7 +25,8 @@ The ``[controller]`` table holds :class:`~rcac_companion.learning.controller.Con
 the outer loops' ``outer_force_scale`` the same way); the
 optional ``[setup]`` table holds :class:`~rcac_companion.learning.setup.LearningSetup` (the
 learning run's start and RCAC reading: ``initial_euler_deg = [roll, pitch, yaw]``,
-``yaw_step_deg``, ``yaw_step_s``, ``gain_scale``). Both tables' defaults are this
+``yaw_step_deg``, ``yaw_step_s``, ``minimizer = "exact" | "printed"``,
+``performance = "y-r" | "r-y"``). Both tables' defaults are this
 project's run; docs/reproduction.md tests each field against the paper's gain table.
 
 Presets shipped with the package: ``default`` (meets the learning thresholds), ``paper``
@@ -55,9 +56,9 @@ from sim.toml_fields import REQUIRED, Fields, read_toml
 __all__ = ["HyperparameterError", "Hyperparameters", "LoopHyperparameters", "PRESETS",
            "controller_options", "filter_arrays", "load_hyperparameters", "preset_path"]
 from rcac_companion.learning.rcac import realize_filter
-from rcac_companion.learning.setup import LearningSetup
+from rcac_companion.learning.setup import MINIMIZERS, PERFORMANCES, LearningSetup
 
-PRESETS = ("default", "paper", "paper-literal")
+PRESETS = ("default", "paper", "paper-literal", "paper-reproduction")
 P0_READINGS = ("r_theta", "covariance")
 WEIGHT_RANGE = (1e-12, 1e12)
 """Sane bounds of R_z, R_theta and p0 (module docstring)."""
@@ -219,7 +220,8 @@ def _read_setup(f: Fields | None) -> LearningSetup:
         initial_euler_deg=tuple(angles),
         yaw_step_deg=f.number("yaw_step_deg", 0.0),
         yaw_step_s=f.number("yaw_step_s", 0.0),
-        gain_scale=f.number("gain_scale", 1.0, positive=True),
+        minimizer=f.string("minimizer", "exact", choices=tuple(MINIMIZERS)),
+        performance=f.string("performance", "y-r", choices=tuple(PERFORMANCES)),
     )
     f.finish()
     try:

@@ -40,6 +40,7 @@ from rcac_companion.learning.controller import (
     OPT_VELOCITY_FF,
     OPT_YAW_STEP,
     OPT_YAW_STEP_T,
+    OPT_Z_SIGN,
     force_to_attitude,
     inner_error,
     inner_measurements,
@@ -63,7 +64,8 @@ RCAC_START = INTEG + 6
 OUT_THETA = 0        # 18: [k_p1, k_p2, k_i] per loop
 OUT_PHI = 18         # 18: [e, e_v, int e_v] per loop
 OUT_FILT = 36        # 24: [Phi_f (3), u_f] per loop
-OUT_Z = 60           # 6: z = y - r per loop (inner: in the law's angle unit, rad by default)
+OUT_Z = 60           # 6: the RCAC's z per loop: y - r (or r - y, setup.performance);
+                     #    inner loops in the law's angle unit (rad by default)
 OUT_U = 66           # 6: u = Phi theta per loop (N / outer_force_scale, N m / inner_torque_scale)
 OUT_THRUST = 72      # 1: thrust applied [N]
 OUT_TORQUE = 73      # 3: torque applied [N m], body FRD
@@ -90,10 +92,11 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
     ``opts`` is the controller's option vector with the learning setup's entries filled in
     (:meth:`rcac_companion.learning.setup.LearningSetup.apply`)."""
     gain_scale = opts[OPT_GAIN_SCALE]
+    z_is_y_minus_r = opts[OPT_Z_SIGN] > 0.0
     for i in range(6):
         if adapt:
             rcac_gains(x, offs[i], N_GAINS, nf[i], r_theta[i], out, OUT_THETA + 3 * i, work)
-            if gain_scale != 1.0:  # a reading of the paper's printed minimizer (setup.py)
+            if gain_scale != 1.0:  # the paper's printed minimizer, theta = P b (setup.py)
                 for j in range(3):
                     out[OUT_THETA + 3 * i + j] *= gain_scale
         else:
@@ -118,7 +121,7 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
         out[OUT_PHI + 3 * i] = e
         out[OUT_PHI + 3 * i + 1] = e_v
         out[OUT_PHI + 3 * i + 2] = x[INTEG + i]
-        out[OUT_Z + i] = -e
+        out[OUT_Z + i] = -e if z_is_y_minus_r else e
         out[OUT_U + i] = u
         out[OUT_REF + i] = ref[i]
         out[OUT_REF_RATE + i] = ref_rate[i]
@@ -139,7 +142,7 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
         out[OUT_PHI + 9 + 3 * i] = e
         out[OUT_PHI + 9 + 3 * i + 1] = e_v
         out[OUT_PHI + 9 + 3 * i + 2] = x[INTEG + 3 + i]
-        out[OUT_Z + 3 + i] = -e
+        out[OUT_Z + 3 + i] = -e if z_is_y_minus_r else e
         out[OUT_U + 3 + i] = u
         out[OUT_EULER + i] = angles[i]
         out[OUT_EULER_REF + i] = wanted[i]

@@ -9,10 +9,16 @@ level at the origin, the mission's constant yaw reference, the exact minimizer o
   the inner loops a transient of their own while the outer gains are still zero.
 - ``yaw_step_deg``, ``yaw_step_s``: a yaw reference of its own, the mission's yaw plus a step
   of ``yaw_step_deg`` [deg] from ``yaw_step_s`` [s] on.
-- ``gain_scale``: the gains applied are ``gain_scale * theta*``. 1 is the exact minimizer of
-  the paper's cost; 2 is the magnitude of the paper's printed ``theta = P b`` with
-  ``b' = 2 Phi_f' R_z (z - u_f)`` (which is ``-2 theta*``; the sign is taken so that the
-  loop is negative feedback, as the printed sign with z = y - r diverges).
+- ``minimizer``: ``"exact"``, the gains are the minimizer theta* = -A^-1 beta of the paper's
+  stated cost; ``"printed"``, the paper's printed Proposition 1 taken literally: theta = P b
+  with b' = 2 Phi_f' R_z (z - u_f), which is -2x the exact expression.
+- ``performance``: the RCAC's performance variable, ``"y-r"`` (the paper's z = y - r) or
+  ``"r-y"`` (the loops' tracking error e = r - y used as z, as an implementation might).
+  With positive G_f, "exact" with "r-y" and "printed" with "y-r" are positive feedback
+  and diverge; "printed" with "r-y" is a different, stable law: near a constant theta it
+  settles at about -(2/3) A^-1 int Phi_f' R_z z (a least-squares fit of the filtered
+  regressor to the error), where the exact minimizer's theta* grows as
+  -R_theta^-1 int Phi_f' R_z z (docs/reproduction.md).
 
 In a hyperparameter file they are the optional table ``[setup]`` (see
 :mod:`rcac_companion.learning.hyperparameters`).
@@ -25,12 +31,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rcac_companion.learning.controller import OPT_GAIN_SCALE, OPT_YAW_STEP, OPT_YAW_STEP_T
+from rcac_companion.learning.controller import (
+    OPT_GAIN_SCALE,
+    OPT_YAW_STEP,
+    OPT_YAW_STEP_T,
+    OPT_Z_SIGN,
+)
 
 MAX_INITIAL_TILT_DEG = 80.0
 """Largest initial roll or pitch accepted [deg]: 3-2-1 angles are singular at 90 deg."""
-MAX_GAIN_SCALE = 10.0
-"""Largest ``gain_scale`` accepted (2 is the printed formula's)."""
+MINIMIZERS = {"exact": 1.0, "printed": -2.0}
+"""Gains applied per unit of -A^-1 beta (module docstring)."""
+PERFORMANCES = {"y-r": 1.0, "r-y": -1.0}
+"""Sign of the RCAC's performance variable relative to y - r."""
 
 
 @dataclass(frozen=True)
@@ -41,13 +54,15 @@ class LearningSetup:
         initial_euler_deg: initial roll, pitch, yaw [deg], body FRD relative to NED.
         yaw_step_deg: yaw reference step [deg] added to the mission's yaw ...
         yaw_step_s: ... from this time [s] on.
-        gain_scale: gains applied per unit of the minimizer theta*.
+        minimizer: ``"exact"`` or ``"printed"`` (:data:`MINIMIZERS`).
+        performance: ``"y-r"`` or ``"r-y"`` (:data:`PERFORMANCES`).
     """
 
     initial_euler_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw_step_deg: float = 0.0
     yaw_step_s: float = 0.0
-    gain_scale: float = 1.0
+    minimizer: str = "exact"
+    performance: str = "y-r"
 
     def __post_init__(self) -> None:
         angles = self.initial_euler_deg
@@ -62,9 +77,12 @@ class LearningSetup:
             raise ValueError(f"yaw_step_deg must be within +-180 deg, got {self.yaw_step_deg}")
         if not (math.isfinite(self.yaw_step_s) and self.yaw_step_s >= 0.0):
             raise ValueError(f"yaw_step_s must be a time >= 0 s, got {self.yaw_step_s}")
-        if not (math.isfinite(self.gain_scale) and 0.0 < self.gain_scale <= MAX_GAIN_SCALE):
-            raise ValueError(f"gain_scale must be in (0, {MAX_GAIN_SCALE:g}], got "
-                             f"{self.gain_scale}")
+        if self.minimizer not in MINIMIZERS:
+            raise ValueError(f"unknown minimizer {self.minimizer!r}; choices: "
+                             f"{', '.join(MINIMIZERS)}")
+        if self.performance not in PERFORMANCES:
+            raise ValueError(f"unknown performance {self.performance!r}; choices: "
+                             f"{', '.join(PERFORMANCES)}")
 
     @property
     def is_default(self) -> bool:
@@ -88,7 +106,8 @@ class LearningSetup:
         out = opts.copy()
         out[OPT_YAW_STEP] = math.radians(self.yaw_step_deg)
         out[OPT_YAW_STEP_T] = self.yaw_step_s
-        out[OPT_GAIN_SCALE] = self.gain_scale
+        out[OPT_GAIN_SCALE] = MINIMIZERS[self.minimizer]
+        out[OPT_Z_SIGN] = PERFORMANCES[self.performance]
         return out
 
     def as_dict(self) -> dict:
@@ -97,5 +116,6 @@ class LearningSetup:
             "initial_euler_deg": list(self.initial_euler_deg),
             "yaw_step_deg": self.yaw_step_deg,
             "yaw_step_s": self.yaw_step_s,
-            "gain_scale": self.gain_scale,
+            "minimizer": self.minimizer,
+            "performance": self.performance,
         }
