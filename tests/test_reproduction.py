@@ -83,8 +83,8 @@ def test_paper_reproduction_is_within_2x_of_the_table_and_paper_is_not():
 
 # Measured with this code (rounded to 10 digits). Margin: relative 1e-6. The run is
 # deterministic (same inputs, same bits), so 1e-6 only leaves room for another machine's
-# libm; what the reproduction depends on moves these by far more (one degree more of yaw
-# step moves the helix x k_p2 by about 3%, the exact minimizer moves roll k_p1 8x).
+# libm; what the reproduction depends on moves these by far more (one degree less of yaw
+# step moves the helix x k_p2 by 10-15%, the exact minimizer moves roll k_p1 8x).
 PINNED = {
     "waypoint": [[0.1980007906, 0.6059111652], [0.1686976563, 0.6776343483],
                  [0.6447360723, 0.5061687842], [0.095157934, 0.0286147673],

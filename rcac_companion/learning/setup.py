@@ -15,10 +15,12 @@ level at the origin, the mission's constant yaw reference, the exact minimizer o
 - ``performance``: the RCAC's performance variable, ``"y-r"`` (the paper's z = y - r) or
   ``"r-y"`` (the loops' tracking error e = r - y used as z, as an implementation might).
   With positive G_f, "exact" with "r-y" and "printed" with "y-r" are positive feedback
-  and diverge; "printed" with "r-y" is a different, stable law: near a constant theta it
-  settles at about -(2/3) A^-1 int Phi_f' R_z z (a least-squares fit of the filtered
-  regressor to the error), where the exact minimizer's theta* grows as
-  -R_theta^-1 int Phi_f' R_z z (docs/reproduction.md).
+  and diverge. "printed" with "r-y" is a different, stable law. For slowly varying gains
+  (u_f ~ Phi_f theta), with P = A^-1 and z = y - r, the exact minimizer moves as
+  theta' = -P Phi_f' R_z z (it integrates as long as z correlates with Phi_f), the printed
+  one with z = r - y as theta' = -P Phi_f' R_z (2 z + 3 Phi_f theta): a leak towards the
+  least-squares fit Phi_f theta ~ -2 z / 3, so its gains settle where the data put them
+  (docs/reproduction.md).
 
 In a hyperparameter file they are the optional table ``[setup]`` (see
 :mod:`rcac_companion.learning.hyperparameters`).
