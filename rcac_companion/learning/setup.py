@@ -39,6 +39,7 @@ from rcac_companion.learning.controller import (
     OPT_YAW_STEP_T,
     OPT_Z_SIGN,
 )
+from sim.rotations import euler321_to_quat
 
 MAX_INITIAL_TILT_DEG = 80.0
 """Largest initial roll or pitch accepted [deg]: 3-2-1 angles are singular at 90 deg."""
@@ -92,16 +93,7 @@ class LearningSetup:
 
     def initial_quaternion(self) -> np.ndarray:
         """Unit quaternion (scalar first, body -> NED) of ``initial_euler_deg``."""
-        roll, pitch, yaw = (math.radians(a) / 2.0 for a in self.initial_euler_deg)
-        cr, sr = math.cos(roll), math.sin(roll)
-        cp, sp = math.cos(pitch), math.sin(pitch)
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        return np.array([
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ])
+        return np.array(euler321_to_quat(*(math.radians(a) for a in self.initial_euler_deg)))
 
     def apply(self, opts: np.ndarray) -> np.ndarray:
         """A copy of a controller option vector with this setup's entries filled in."""
