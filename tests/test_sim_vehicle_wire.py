@@ -108,16 +108,20 @@ def read_tlog(name):
 # not sent by the simulator (documented in sim/px4_telemetry.py), or PX4's own gimbal requests
 NOT_SIMULATED = {"OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "DISTANCE_SENSOR",
                  "POSITION_TARGET_GLOBAL_INT", "COMMAND_LONG", "BAD_DATA"}
-SPEED = 10.0
+# 5x: at 10x, parsing the answers in Python put the sends up to 0.17 s of wall time (1.7 s of
+# the vehicle's) behind their schedule, and on a loaded machine the offboard setpoints then
+# fell silent long enough for PX4's offboard-loss failsafe (Position instead of the Land the
+# session commanded)
+SPEED = 5.0
 
 
-@pytest.mark.slow
-def test_recorded_mavsdk_session_gets_the_answers_real_px4_gave():
-    client = read_tlog("session_mavsdk_offboard.mavsdk_to_px4.tlog")
-    px4 = read_tlog("session_mavsdk_offboard.px4_to_mavsdk.tlog")
+def replay_client_bytes(client, speed: float) -> tuple[list, float]:
+    """Send the recorded client's own bytes to a fresh simulated vehicle on the recorded
+    schedule at ``speed`` x; returns the vehicle's answers as (vehicle-time s, message) and
+    the worst lateness of a send behind its schedule [s of wall time]."""
     t0 = client[0]._timestamp
     # the recorded vehicle stood at local NED (-0.55, -0.32, 0.50): so does ours
-    with running_vehicle(speed_factor=SPEED, boot_s=0.0, start_ned_m=(-0.55, -0.32, 0.50)) as v:
+    with running_vehicle(speed_factor=speed, boot_s=0.0, start_ned_m=(-0.55, -0.32, 0.50)) as v:
         local_port, remote_port = v.config.ports["api"]
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", remote_port))  # where MAVSDK listened (udpin)
@@ -125,6 +129,7 @@ def test_recorded_mavsdk_session_gets_the_answers_real_px4_gave():
         parser = mavutil.mavlink.MAVLink(None)
         parser.robust_parsing = True
         answers = []
+        worst_late_s = 0.0
         start = time.monotonic()
 
         def drain():
@@ -133,14 +138,15 @@ def test_recorded_mavsdk_session_gets_the_answers_real_px4_gave():
                     data, _ = sock.recvfrom(65536)
                 except BlockingIOError:
                     return
-                now = (time.monotonic() - start) * SPEED
+                now = (time.monotonic() - start) * speed
                 answers.extend((now, m) for m in parser.parse_buffer(data) or [])
 
         for m in client:  # the recorded client's own bytes, on the recorded schedule
-            due = start + (m._timestamp - t0) / SPEED
+            due = start + (m._timestamp - t0) / speed
             while time.monotonic() < due:
                 drain()
                 time.sleep(0.0005)
+            worst_late_s = max(worst_late_s, time.monotonic() - due)
             sock.sendto(m.get_msgbuf(), ("127.0.0.1", local_port))
         end = time.monotonic() + 3.0
         while time.monotonic() < end:
@@ -148,6 +154,15 @@ def test_recorded_mavsdk_session_gets_the_answers_real_px4_gave():
             time.sleep(0.002)
         sock.close()
         assert v.stats["handler_errors"] == 0
+    return answers, worst_late_s
+
+
+@pytest.mark.slow
+def test_recorded_mavsdk_session_gets_the_answers_real_px4_gave():
+    client = read_tlog("session_mavsdk_offboard.mavsdk_to_px4.tlog")
+    px4 = read_tlog("session_mavsdk_offboard.px4_to_mavsdk.tlog")
+    t0 = client[0]._timestamp
+    answers, late_s = replay_client_bytes(client, SPEED)
     ours = [m for _, m in answers]
     # 1. the same message types (what the simulator leaves out is listed and documented)
     theirs = {m.get_type() for m in px4} - NOT_SIMULATED
@@ -175,7 +190,8 @@ def test_recorded_mavsdk_session_gets_the_answers_real_px4_gave():
                     seq.append(key)
         return seq
 
-    assert [k for k in modes(px4) if k[0] != 0] == modes(ours)
+    assert [k for k in modes(px4) if k[0] != 0] == modes(ours), (
+        f"worst send {late_s:.3f} s behind the recorded schedule at {SPEED:g}x")
     # 5. rates within 2x on the ground after MAVSDK's requests, and in offboard
     def rates(msgs, times, a, b):
         c = Counter(m.get_type() for m, t in zip(msgs, times) if a <= t < b)
