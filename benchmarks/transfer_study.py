@@ -49,6 +49,42 @@ def horizontal(runs) -> str:
     return f"{statistics.mean(r.metrics()['horizontal'] for r in runs):.3f}"
 
 
+def mapping_table(gains, seeds: int = 2) -> dict:
+    """Horizontal RMS (helix, x500, 60 s; mean of ``seeds``) of the learned law, the baseline
+    and each mapping unclamped and clamped: {"learned_ppi": s, "baseline": s, MAPPING:
+    [unclamped, clamped]} as printed ("unstable" when a seed was)."""
+    sc = TargetScenario(load_mission("helix"), X500, duration_s=60.0)
+    seed_list = range(seeds)
+    ppi = TargetController("learned_ppi", ControllerKind.PPI, gains=gains.values)
+    base = TargetController("baseline", ControllerKind.PX4, baseline_parameters(sc))
+    table = {"learned_ppi": horizontal([fly_target(sc, ppi, s) for s in seed_list]),
+             "baseline": horizontal([fly_target(sc, base, s) for s in seed_list])}
+    for mapping in Mapping:
+        mapped = gains_to_px4(gains.values, X500, mapping, clamp=True)
+        row = []
+        for values in (mapped.unclamped, mapped.values):
+            ctrl = TargetController(mapping.value, ControllerKind.PX4,
+                                    baseline_parameters(sc) | values)
+            row.append(horizontal([fly_target(sc, ctrl, s) for s in seed_list]))
+        table[mapping.value] = row
+    return table
+
+
+def sensitivity_table(gains, seeds: int = 2) -> list[dict]:
+    """validate's four controllers (helix, x500, 60 s) against motor lag L up / 2L down
+    (12.5, 25, 50 ms) and feedback delay (0, 10, 20 ms): horizontal RMS as printed."""
+    rows = []
+    for lag in (0.0125, 0.025, 0.05):
+        for delay in (0.0, 0.010, 0.020):
+            vehicle = X500.with_motor_lag(lag, 2 * lag)
+            scen = TargetScenario(load_mission("helix"), vehicle, TargetEnvironment(
+                sensors=SensorProfile(delay_s=delay)), duration_s=60.0)
+            cmp = compare(scen, gains, seeds=seeds)
+            rows.append({"lag_s": lag, "delay_s": delay,
+                         **{k: horizontal(cmp.runs[k]) for k in cmp.runs}})
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gains", type=Path)
@@ -62,7 +98,6 @@ def main(argv=None) -> int:
         _, gains = learn_gains(load_mission("helix"), load_hyperparameters("default"), PAPER)
     helix = load_mission("helix")
     out: dict = {}
-    seeds = range(args.seeds)
 
     # 1. speed
     sc = TargetScenario(helix, X500, duration_s=60.0)
@@ -95,40 +130,24 @@ def main(argv=None) -> int:
 
     # 2. mappings
     print(f"\n## Mappings (helix, x500, 60 s, RMS horizontal after 10 s [m], {args.seeds} seeds)\n")
-    ppi = TargetController("learned_ppi", ControllerKind.PPI, gains=gains.values)
-    ref_ppi = horizontal([fly_target(sc, ppi, s) for s in seeds])
-    ref_base = horizontal([fly_target(sc, base, s) for s in seeds])
-    print(f"learned law itself: {ref_ppi}; baseline: {ref_base}\n")
+    out["mappings"] = mapping_table(gains, args.seeds)
+    print(f"learned law itself: {out['mappings'].pop('learned_ppi')}; "
+          f"baseline: {out['mappings'].pop('baseline')}\n")
     print("| mapping | unclamped (outside PX4 ranges) | clamped into ranges (compensated) |")
     print("|---|---|---|")
-    out["mappings"] = {}
-    for mapping in Mapping:
-        row = []
-        for clamp in (False, True):
-            mapped = gains_to_px4(gains.values, X500, mapping, clamp=True)
-            values = mapped.values if clamp else mapped.unclamped
-            ctrl = TargetController(mapping.value, ControllerKind.PX4,
-                                    baseline_parameters(sc) | values)
-            row.append(horizontal([fly_target(sc, ctrl, s) for s in seeds]))
-        out["mappings"][mapping.value] = row
-        print(f"| {mapping.value} | {row[0]} | {row[1]} |")
+    for mapping, row in out["mappings"].items():
+        print(f"| {mapping} | {row[0]} | {row[1]} |")
 
     # 3. sensitivity
     print(f"\n## Sensitivity (helix, x500, 60 s, RMS horizontal after 10 s [m], {args.seeds} "
           "seeds; motor lag up / down = L / 2L)\n")
     print("| motor lag | delay | baseline | degraded | learned_px4 | learned_ppi |")
     print("|---|---|---|---|---|---|")
-    out["sensitivity"] = []
-    for lag in (0.0125, 0.025, 0.05):
-        for delay in (0.0, 0.010, 0.020):
-            vehicle = X500.with_motor_lag(lag, 2 * lag)
-            scen = TargetScenario(helix, vehicle, TargetEnvironment(
-                sensors=SensorProfile(delay_s=delay)), duration_s=60.0)
-            cmp = compare(scen, gains, seeds=args.seeds)
-            cells = [horizontal(cmp.runs[k]) for k in cmp.runs]
-            out["sensitivity"].append({"lag_s": lag, "delay_s": delay,
-                                       **dict(zip(cmp.runs, cells))})
-            print(f"| {lag * 1e3:g} ms | {delay * 1e3:g} ms | " + " | ".join(cells) + " |")
+    out["sensitivity"] = sensitivity_table(gains, args.seeds)
+    for row in out["sensitivity"]:
+        cells = [row[k] for k in ("baseline", "degraded", "learned_px4", "learned_ppi")]
+        print(f"| {row['lag_s'] * 1e3:g} ms | {row['delay_s'] * 1e3:g} ms | "
+              + " | ".join(cells) + " |")
     if args.json:
         print(json.dumps(out, indent=2))
     return 0
