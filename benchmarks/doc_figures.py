@@ -48,6 +48,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))  # transfer_study, when imported by the tests
 MISSIONS = ("waypoint", "helix")
 LOOPS = ("x", "y", "z", "roll", "pitch", "yaw")
 FLIGHT_LABELS = ("baseline_1", "baseline_2", "degraded_1", "degraded_2", "learned_sih_1",
@@ -706,6 +707,38 @@ def prediction_margin_step():
     return [roll[0], fixed(float(roll[1]), 2), pitch[0], fixed(float(pitch[1]), 2)]
 
 
+@functools.cache
+def learned_sih_with_margin() -> dict:
+    """learned_sih_1 predicted (drawn, 4 seeds) with MC_ROLL_P and MC_PITCH_P as the margin
+    step sets them on sih-quadx in px4-gps, the rest of the flight's parameters kept."""
+    import dataclasses
+
+    from rcac_companion.transfer.real_flights import load_real_flight, predict
+    from sim.environment import ENVIRONMENTS
+    from sim.vehicles import SIH_QUADX
+
+    flight = load_real_flight(flights_dir() / "learned_sih_1.npz")
+    margin = {n: sih_export()["parameters"][n] for n in ("MC_ROLL_P", "MC_PITCH_P")}
+    lowered = dataclasses.replace(flight, parameters=flight.parameters | margin)
+    return predict(lowered, SIH_QUADX, ENVIRONMENTS["px4-gps"], seeds=4)
+
+
+@figure("prediction.margin-step-effect", PREDICTION,
+        "Predicted with learned_sih's setpoints: roll std {n} -> {n} deg, tilt {n} -> {n} deg, "
+        "roll-rate RMS {n} -> {n} rad/s, horizontal RMS {n} -> {n} m ({n}x the baseline's {n}).",
+        slow=True, needs_flights=True)
+def prediction_margin_step_effect():
+    """learned_sih_1 predicted as flown and with the margin step's attitude P (drawn)."""
+    before = prediction_by_label("drawn")["learned_sih_1"]["predicted"]
+    after = learned_sih_with_margin()
+    baseline = prediction_by_label("drawn")["baseline_1"]["predicted"]["horizontal"]
+    return [fixed(before["roll_std_deg"], 1), fixed(after["roll_std_deg"], 1),
+            fixed(before["tilt_max_deg"], 0), fixed(after["tilt_max_deg"], 1),
+            fixed(before["roll_rate_rms"], 2), fixed(after["roll_rate_rms"], 2),
+            fixed(before["horizontal"], 3), fixed(after["horizontal"], 3),
+            fixed(after["horizontal"] / baseline, 2), fixed(baseline, 3)]
+
+
 @figure("prediction.margin-step-x500", PREDICTION,
         "On the x500 (validate's default): {n} -> {n}, {n} -> {n}, learned_px4 {n} m either way")
 def prediction_margin_step_x500():
@@ -785,12 +818,19 @@ METHOD_ROWS = [("grid (the paper's)", "grid", 864), ("random (Latin hypercube, s
     for label, _, _ in METHOD_ROWS),
     slow=True)
 def tuning_methods():
-    """bench_tune.py's comparison (source objective, seed 0): best, meeting, failed."""
+    """bench_tune.py's comparison (source objective, seed 0): best, meeting, failed; the
+    winners at the full grid's budget in bold."""
+    rows = [tune(method, budget, "source") for _, method, budget in METHOD_ROWS]
+    full = [r for r, (_, _, budget) in zip(rows, METHOD_ROWS) if budget == METHOD_ROWS[0][2]]
+    best_score = min(r["best"]["score"] for r in full)
+    most_meeting = max(r["meeting"] for r in full)
     out = []
-    for _, method, budget in METHOD_ROWS:
-        r = tune(method, budget, "source")
-        best = fixed(r['best']['score'], 3)
-        out += [DOC_KEEP, best, str(r["meeting"]), str(r["failed"]), DOC_KEEP]
+    for r in rows:
+        score, meeting = fixed(r["best"]["score"], 3), str(r["meeting"])
+        if r in full:
+            score = f"**{score}**" if r["best"]["score"] == best_score else score
+            meeting = f"**{meeting}**" if r["meeting"] == most_meeting else meeting
+        out += [DOC_KEEP, score, meeting, str(r["failed"]), DOC_KEEP]
     return out
 
 
@@ -815,13 +855,14 @@ def locate(fig: Figure, text: str) -> re.Match:
     return matches[0]
 
 
-def evaluate(fig: Figure) -> Outcome:
-    """Recompute ``fig`` and compare it, field by field, with what its doc prints."""
+def evaluate(fig: Figure, root: Path = ROOT) -> Outcome:
+    """Recompute ``fig`` and compare it, field by field, with what its doc (under ``root``)
+    prints."""
     started = time.perf_counter()
     if fig.needs_flights and not flights_dir().is_dir():
         return Outcome(fig, "skipped", message=f"no real flights at {flights_dir()}")
     try:
-        match = locate(fig, (ROOT / fig.doc).read_text())
+        match = locate(fig, (root / fig.doc).read_text())
         printed = list(fig.compute())
         with extra_digits(CHECK_DIGITS):
             precise = list(fig.compute())
@@ -842,18 +883,19 @@ def evaluate(fig: Figure) -> Outcome:
     return Outcome(fig, status, fields, seconds=time.perf_counter() - started)
 
 
-def rewrite(outcomes: list[Outcome]) -> list[str]:
-    """Replace every drifted field in its doc with the recomputed text; the docs changed."""
+def rewrite(outcomes: list[Outcome], root: Path = ROOT) -> list[str]:
+    """Replace every drifted field in its doc (under ``root``) with the recomputed text;
+    returns the docs changed."""
     by_doc: dict[str, list[dict]] = {}
     for o in outcomes:
         if o.status == "drifted":
             by_doc.setdefault(o.figure.doc, []).extend(f for f in o.fields if not f["agrees"])
     for doc, fields in by_doc.items():
-        text = (ROOT / doc).read_text()
+        text = (root / doc).read_text()
         for f in sorted(fields, key=lambda f: f["span"][0], reverse=True):
             start, end = f["span"]
             text = text[:start] + f["computed"] + text[end:]
-        (ROOT / doc).write_text(text)
+        (root / doc).write_text(text)
     return sorted(by_doc)
 
 
