@@ -870,6 +870,8 @@ def evaluate(fig: Figure, root: Path = ROOT) -> Outcome:
             raise FigureError(f"{len(printed)} values for {len(match.groups())} fields")
     except FigureError as exc:
         return Outcome(fig, "error", message=str(exc))
+    except Exception as exc:  # a figure whose code broke is reported, the others still run
+        return Outcome(fig, "error", message=f"{type(exc).__name__}: {exc}")
     fields = []
     for i, (doc, new, exact) in enumerate(zip(match.groups(), printed, precise), start=1):
         if new == DOC_KEEP:
