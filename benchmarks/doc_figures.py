@@ -229,8 +229,13 @@ def diverged_at(preset: str, mission: str) -> str:
 
 @functools.cache
 def scratch_dir() -> Path:
-    """A temporary folder for the gains files and outputs of the CLI calls."""
-    return Path(tempfile.mkdtemp(prefix="doc-figures-"))
+    """A temporary folder for the gains files and outputs of the CLI calls, removed at exit."""
+    import atexit
+    import shutil
+
+    folder = Path(tempfile.mkdtemp(prefix="doc-figures-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return folder
 
 
 @functools.cache
