@@ -11,7 +11,9 @@ and minimum; compare trees within one run, these machines are noisy.
 
 ``--tree`` puts that checkout first on PYTHONPATH, so two revisions can be compared with one
 interpreter (``git worktree add /tmp/before REV``). Targets: ``--help`` <= 0.3 s,
-``learn --no-plots`` <= 0.8 s.
+``learn --no-plots`` <= 0.8 s. The last row, a process that runs one numba-cached one-line
+function, is the floor under ``learn``: numba's import, its target's first initialization
+and one cache load, which none of our code sets.
 """
 
 from __future__ import annotations
@@ -27,7 +29,16 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGETS_S = {"--help": 0.3, "learn --no-plots": 0.8}
+TARGETS_S = {"--help": 0.3, "learn --no-plots": 0.8, "numba floor": None}
+# What any process that runs one numba-cached function costs (import numba, its CPU target's
+# first initialization, one cache load): the floor under learn, which no code of ours sets.
+NUMBA_FLOOR = """
+from numba import njit
+@njit(cache=True)
+def one_more(x):
+    return x + 1.0
+one_more(1.0)
+"""
 
 
 def _env(tree: Path) -> dict[str, str]:
@@ -38,9 +49,12 @@ def _env(tree: Path) -> dict[str, str]:
 
 def commands(out_dir: Path) -> dict[str, list[str]]:
     cli = [sys.executable, "-m", "rcac_companion.cli"]
+    floor = out_dir / "numba_floor.py"
+    floor.write_text(NUMBA_FLOOR)
     return {"--help": [*cli, "--help"],
             "learn --no-plots": [*cli, "learn", "--no-plots", "--out",
-                                 str(out_dir / "gains.toml")]}
+                                 str(out_dir / "gains.toml")],
+            "numba floor": [sys.executable, str(floor)]}
 
 
 def time_process(argv: list[str], env: dict[str, str], cwd: Path) -> float:
@@ -92,6 +106,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"tree {args.tree}")
     for name, r in results.items():
+        if r["target_s"] is None:
+            print(f"  {name:33s} median {r['median_s']:.3f} s, min {r['min_s']:.3f} s "
+                  f"(a one-line numba function alone)")
+            continue
         verdict = "meets" if r["median_s"] <= r["target_s"] else "misses"
         print(f"  rcac-companion {name:18s} median {r['median_s']:.3f} s, min "
               f"{r['min_s']:.3f} s over {r['runs']} ({verdict} the {r['target_s']} s target)")
