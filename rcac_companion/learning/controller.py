@@ -27,15 +27,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
 
 import numpy as np
 from numba import njit
 
+from rcac_companion.errors import Choice
 from sim.rotations import euler321_rates, quat_to_rotation, rotation_to_euler321, wrap_pi
 
 
-class ThrustMode(Enum):
+class ThrustMode(Choice):
     """How the thrust magnitude follows from the desired force F_d."""
 
     MAGNITUDE = "magnitude"
@@ -43,30 +43,14 @@ class ThrustMode(Enum):
     PROJECTED = "projected"
     """T = -F_d . (R e3), the part of F_d along the current thrust axis, clipped at 0."""
 
-    @classmethod
-    def parse(cls, value: str) -> ThrustMode:
-        try:
-            return cls(value)
-        except ValueError:
-            choices = ", ".join(m.value for m in cls)
-            raise ValueError(f"unknown thrust_mode {value!r}; choices: {choices}") from None
 
-
-class InnerRates(Enum):
+class InnerRates(Choice):
     """Which rate the inner loops use as y' (in e_v = k_p1 e - y')."""
 
     EULER = "euler"
     """Euler angle rates S(Theta) w (the 3-2-1 angles' own derivatives)."""
     BODY = "body"
     """Body rates w (FRD), as a gyro measures them (PX4's rate loop)."""
-
-    @classmethod
-    def parse(cls, value: str) -> InnerRates:
-        try:
-            return cls(value)
-        except ValueError:
-            choices = ", ".join(m.value for m in cls)
-            raise ValueError(f"unknown inner_rates {value!r}; choices: {choices}") from None
 
 
 INNER_ANGLE_UNITS = {"rad": 1.0, "deg": 180.0 / math.pi}

@@ -43,27 +43,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
 
 import numpy as np
 
-from rcac_companion.errors import RcacError
+from rcac_companion.errors import Choice, RcacError
 from sim.px4_parameters import PX4_PARAMETERS
 from sim.vehicle_profile import VehicleProfile
 
 
-class Mapping(Enum):
+class Mapping(Choice):
     MATCHED = "matched"
     STRUCTURE_AWARE = "structure-aware"
     ONE_TO_ONE = "one-to-one"
-
-    @classmethod
-    def parse(cls, value: str) -> Mapping:
-        try:
-            return cls(value)
-        except ValueError:
-            raise RcacError(f"unknown mapping {value!r}; choices: "
-                            f"{', '.join(m.value for m in cls)}") from None
 
 
 XY_POLICIES = ("mean", "x", "y")
