@@ -28,11 +28,12 @@ recorded real PX4 v1.15.2 SITL session shows (``../shared/data/px4-sitl/``):
 
 Departures from PX4, for a simulator that runs faster than real time: the data-link-loss
 timeout COM_DL_LOSS_T is counted in wall seconds (clients send heartbeats at 1 Hz of wall
-time); a link streams only HEARTBEAT until a ground station or companion has sent it a
-message (every client does: QGroundControl, MAVProxy and MAVSDK answer the first heartbeat),
-and STATUSTEXT starts there then too (PX4 streams to its default partner from boot and
-waits for a heartbeat before STATUSTEXT). The first saves the simulator most of its work
-when only one link is used.
+time); the offboard-loss timeout COM_OF_LOSS_T is at least 0.3 wall seconds (so PX4's 1 s up
+to a speed factor of 3.3, and 3 s of vehicle time at 10x); a link streams only HEARTBEAT
+until a ground station or companion has sent it a message (every client does:
+QGroundControl, MAVProxy and MAVSDK answer the first heartbeat), and STATUSTEXT starts there
+then too (PX4 streams to its default partner from boot and waits for a heartbeat before
+STATUSTEXT). The link rule saves the simulator most of its work when only one link is used.
 
 Time: vehicle time runs at ``speed_factor`` times wall time (as PX4 SITL's lock-step speed
 factor); everything the vehicle does (rates, timeouts, faults) is on vehicle time. The loop is
@@ -89,6 +90,12 @@ from sim.vehicle_profile import VehicleProfile
 
 FRAME_S = 0.01
 MAX_LAG_S = 1.0  # wall seconds behind schedule before the clock is re-based (a suspend)
+# Offboard loss needs at least this many wall seconds without a setpoint: PX4's COM_OF_LOSS_T
+# (1 s) up to a speed factor of 3.3; at 10x, 3 vehicle seconds instead of 1. A 2-core machine
+# running the vehicle, mavsdk_server and the app at 10x holds the app back for 0.1 s now
+# and then (measured: 0.84-1.04 s gaps of vehicle time in 5 of 7 README flights, one of
+# which tripped PX4's 1 s), which at 1x would be a tenth of the timeout.
+OFFBOARD_LOSS_MIN_WALL_S = 0.3
 FTP_ACK, FTP_NAK = 128, 129
 FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
 FTP_OPEN_LIST_OPS = (3, 4, 6, 11, 14, 15)  # list, open (ro, wo), create, crc32, burst read
@@ -207,8 +214,9 @@ class SimulatedVehicle:
                                   frame_s=FRAME_S)
         self._flown = {n: float(self.table[n]) for n in CONTROL_PARAMETERS}
         self.model.set_parameters(self._flown)
-        self.commander = Commander(self.table, config.boot_s, self._statustext,
-                                   heartbeat_time_scale=config.speed_factor)
+        self.commander = Commander(
+            self.table, config.boot_s, self._statustext, heartbeat_time_scale=config.speed_factor,
+            offboard_loss_min_s=OFFBOARD_LOSS_MIN_WALL_S * config.speed_factor)
         self.commander.ground_z_m = config.start_ned_m[2]
         if config.glitch is not None:
             g = config.glitch

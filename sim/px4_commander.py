@@ -164,13 +164,18 @@ class Commander:
             MAVSDK send heartbeats at 1 Hz of *wall* time whatever the simulator's speed
             factor, so with a speed factor F a vehicle-time timeout would see a heartbeat only
             every F vehicle seconds; the vehicle passes F, making the check wall-time.
+        offboard_loss_min_s: the offboard-loss timeout is at least this [s of vehicle time],
+            whatever COM_OF_LOSS_T says (0: PX4's). A vehicle faster than real time passes
+            a wall-time floor times its speed factor, so that a client held back by the
+            machine for a tenth of a second is not an offboard loss at 10x.
     """
 
     def __init__(self, parameters: dict[str, float], boot_s: float, statustext,
-                 heartbeat_time_scale: float = 1.0) -> None:
+                 heartbeat_time_scale: float = 1.0, offboard_loss_min_s: float = 0.0) -> None:
         self.p = parameters
         self.boot_s = boot_s
         self.heartbeat_time_scale = heartbeat_time_scale
+        self.offboard_loss_min_s = offboard_loss_min_s
         self.say = statustext
         self.s = CommanderState()
         self.offboard: OffboardSetpoint | None = None
@@ -190,7 +195,8 @@ class Commander:
 
     def _offboard_fresh(self, t: float) -> bool:
         return (self.offboard is not None
-                and t - self.offboard.received_s <= self.p["COM_OF_LOSS_T"])
+                and t - self.offboard.received_s <= max(float(self.p["COM_OF_LOSS_T"]),
+                                                        self.offboard_loss_min_s))
 
     # ------------------------------------------------------------------ commands
     def arm(self, t: float, est: Estimate, force: bool = False) -> int:

@@ -208,6 +208,27 @@ def test_offboard_loss_falls_back_to_position_hold_at_once(commander):
     assert c.s.mode is Mode.POSITION and "Failsafe activated" in c.texts[-1]
 
 
+def test_offboard_loss_timeout_has_a_floor_for_fast_simulation():
+    """A vehicle at 10x passes 0.3 wall s x 10 = 3 vehicle s: a 2.5-s gap (0.25 s of wall
+    time) is no loss, 3.2 s is; PX4's COM_OF_LOSS_T still rules when it is the longer."""
+    from sim.mavlink_vehicle import OFFBOARD_LOSS_MIN_WALL_S
+
+    assert OFFBOARD_LOSS_MIN_WALL_S * 10.0 == pytest.approx(3.0)
+    texts = []
+    c = Commander(dict(px4_defaults()), boot_s=1.0, statustext=lambda s, t: texts.append(t),
+                  offboard_loss_min_s=3.0)
+    e = airborne_offboard(c)
+    tick(c, 7.5, e, on_ground=False, contact=0, airborne=3)
+    assert c.s.mode is Mode.OFFBOARD
+    tick(c, 8.2, e, on_ground=False, contact=0, airborne=3)
+    assert c.s.mode is Mode.POSITION and "Failsafe activated" in texts[-1]
+    c2 = Commander(dict(px4_defaults(), COM_OF_LOSS_T=5.0), boot_s=1.0,
+                   statustext=lambda s, t: None, offboard_loss_min_s=3.0)
+    e = airborne_offboard(c2)
+    tick(c2, 9.5, e, on_ground=False, contact=0, airborne=3)
+    assert c2.s.mode is Mode.OFFBOARD
+
+
 def test_link_loss_with_nav_dll_act_land_holds_then_lands(commander):
     c = commander
     c.p["NAV_DLL_ACT"] = 3
