@@ -108,10 +108,10 @@ def read_tlog(name):
 # not sent by the simulator (documented in sim/px4_telemetry.py), or PX4's own gimbal requests
 NOT_SIMULATED = {"OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "DISTANCE_SENSOR",
                  "POSITION_TARGET_GLOBAL_INT", "COMMAND_LONG", "BAD_DATA"}
-# 5x: at 10x, parsing the answers in Python put the sends up to 0.17 s of wall time (1.7 s of
-# the vehicle's) behind their schedule, and on a loaded machine the offboard setpoints then
-# fell silent long enough for PX4's offboard-loss failsafe (Position instead of the Land the
-# session commanded)
+# 5x, and the answers parsed after the replay: at 10x with the parsing inside the replay loop
+# the sends fell up to 0.17 s of wall time behind their schedule on an idle machine (0.36 s at
+# 5x in CI), so the vehicle saw the commands in another order relative to its heartbeats, or
+# the offboard setpoints fall silent. Now: at most 0.08 s behind at 10x, once, at the start.
 SPEED = 5.0
 
 
@@ -126,10 +126,8 @@ def replay_client_bytes(client, speed: float) -> tuple[list, float]:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", remote_port))  # where MAVSDK listened (udpin)
         sock.setblocking(False)
-        parser = mavutil.mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        answers = []
-        worst_late_s = 0.0
+        received = []  # (vehicle time [s], datagram): parsed after the replay, so that
+        worst_late_s = 0.0  # pymavlink's parser (Python) does not hold the schedule back
         start = time.monotonic()
 
         def drain():
@@ -138,8 +136,7 @@ def replay_client_bytes(client, speed: float) -> tuple[list, float]:
                     data, _ = sock.recvfrom(65536)
                 except BlockingIOError:
                     return
-                now = (time.monotonic() - start) * speed
-                answers.extend((now, m) for m in parser.parse_buffer(data) or [])
+                received.append(((time.monotonic() - start) * speed, data))
 
         for m in client:  # the recorded client's own bytes, on the recorded schedule
             due = start + (m._timestamp - t0) / speed
@@ -154,6 +151,9 @@ def replay_client_bytes(client, speed: float) -> tuple[list, float]:
             time.sleep(0.002)
         sock.close()
         assert v.stats["handler_errors"] == 0
+    parser = mavutil.mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    answers = [(t, m) for t, data in received for m in parser.parse_buffer(data) or []]
     return answers, worst_late_s
 
 
