@@ -58,6 +58,30 @@ def test_rotorpy_delay_is_whole_control_ticks_and_defaults_to_two():
                                       position_loop_hz=50.0))
 
 
+def test_validate_flies_rotorpy_with_the_delay_given_or_two_ticks(capsys):
+    """The CLI's target: --delay reaches RotorPy's environment; without it 8 ms, said on
+    stderr; our plant keeps its 10 ms; a delay between two ticks is one error."""
+    needs_rotorpy()
+    from rcac_companion.cli import build_parser
+    from rcac_companion.cli.validate import target_environment
+    from rcac_companion.errors import RcacError
+
+    def env_of(*options):
+        args = build_parser().parse_args(["validate", "g.toml", *options])
+        return target_environment(args, X500)
+
+    env, fly = env_of("--target", "rotorpy", "--delay", "0.012")
+    assert fly is not None and (env.rate_loop_hz, env.sensors.delay_s) == (250.0, 0.012)
+    assert capsys.readouterr().err == ""
+    env, _ = env_of("--target", "rotorpy")
+    assert env.sensors.delay_s == 0.008 and "delay 8 ms" in capsys.readouterr().err
+    env, fly = env_of("--delay", "0.003")
+    assert fly is None and (env.rate_loop_hz, env.sensors.delay_s) == (500.0, 0.003)
+    assert env_of()[0].sensors.delay_s == 0.010
+    with pytest.raises(RcacError, match="not a whole number of the rotorpy target's 4 ms"):
+        env_of("--target", "rotorpy", "--delay", "0.010")
+
+
 def test_rotorpy_hovers_with_x500_numbers():
     needs_rotorpy()
     from rotorpy.vehicles.multirotor import Multirotor

@@ -105,10 +105,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from rcac_companion.transfer.px4_mapping import Mapping
     from rcac_companion.transfer.target import TargetScenario
     from rcac_companion.transfer.validate import compare
-    from sim.environment import TargetEnvironment
-    from sim.sensors import SensorProfile
-    from sim.wind import WindProfile
-
     if args.against:
         return _validate_against(args)
     gains = load_gains(gains_path(args.gains))
@@ -119,34 +115,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         raise RcacError(f"vehicle {vehicle.name!r} has no rotor data for the target plant")
     if args.motor_lag is not None:
         vehicle = vehicle.with_motor_lag(args.motor_lag, 2.0 * args.motor_lag)
-    sensors = SensorProfile() if args.delay is None else SensorProfile(delay_s=args.delay)
-    rates = {}
-    fly = None
-    if args.target == "rotorpy":
-        from rcac_companion.transfer.rotorpy_target import (
-            ROTORPY_DEFAULT_DELAY_S,
-            ROTORPY_RATES_HZ,
-            fly_rotorpy,
-            require_rotorpy,
-        )
-
-        require_rotorpy()
-        if vehicle.rotors.thrust_model != "quadratic":
-            raise RcacError(f"--target rotorpy: RotorPy's rotors are quadratic in speed; vehicle "
-                            f"{vehicle.name!r} has a {vehicle.rotors.thrust_model} thrust model")
-        if args.gusts:
-            raise RcacError("--gusts is not supported with --target rotorpy")
-        rates = ROTORPY_RATES_HZ
-        if args.delay is None:
-            sensors = SensorProfile(delay_s=ROTORPY_DEFAULT_DELAY_S)
-            print(f"note: --target rotorpy holds the feedback in whole 4 ms control "
-                  f"ticks: delay {ROTORPY_DEFAULT_DELAY_S * 1e3:g} ms (the plant's "
-                  f"default is 10 ms); --delay sets it", file=sys.stderr)
-        fly = fly_rotorpy
-    env = TargetEnvironment(sensors=sensors, wind=WindProfile(gust_std_m_s=args.gusts), **rates)
-    if args.delay is not None:
-        check_delay(args.delay, 1.0 / (env.rate_loop_hz if fly else env.physics_hz),
-                     args.target)
+    env, fly = target_environment(args, vehicle)
     if args.settle >= args.duration:
         raise RcacError(f"--settle {args.settle:g} s must be shorter than --duration "
                         f"{args.duration:g} s")
@@ -191,6 +160,44 @@ def cmd_validate(args: argparse.Namespace) -> int:
         print_validation(cmp, out, len(plots))
     return 0
 
+
+
+def target_environment(args: argparse.Namespace, vehicle):
+    """(environment, fly function or None for our plant) of ``--target``, ``--delay`` and
+    ``--gusts``; a delay between two of the target's steps is refused."""
+    from sim.environment import TargetEnvironment
+    from sim.sensors import SensorProfile
+    from sim.wind import WindProfile
+
+    sensors = SensorProfile() if args.delay is None else SensorProfile(delay_s=args.delay)
+    env = TargetEnvironment(sensors=sensors, wind=WindProfile(gust_std_m_s=args.gusts))
+    fly = None
+    if args.target == "rotorpy":
+        from rcac_companion.transfer.rotorpy_target import (
+            ROTORPY_DEFAULT_DELAY_S,
+            ROTORPY_RATES_HZ,
+            fly_rotorpy,
+            require_rotorpy,
+            rotorpy_environment,
+        )
+
+        require_rotorpy()
+        if vehicle.rotors.thrust_model != "quadratic":
+            raise RcacError(f"--target rotorpy: RotorPy's rotors are quadratic in speed; vehicle "
+                            f"{vehicle.name!r} has a {vehicle.rotors.thrust_model} thrust model")
+        if args.gusts:
+            raise RcacError("--gusts is not supported with --target rotorpy")
+        if args.delay is None:
+            print(f"note: --target rotorpy holds the feedback in whole 4 ms control "
+                  f"ticks: delay {ROTORPY_DEFAULT_DELAY_S * 1e3:g} ms (the plant's "
+                  f"default is 10 ms); --delay sets it", file=sys.stderr)
+        else:
+            check_delay(args.delay, 1.0 / ROTORPY_RATES_HZ["rate_loop_hz"], args.target)
+        env = rotorpy_environment(env, args.delay)
+        fly = fly_rotorpy
+    elif args.delay is not None:
+        check_delay(args.delay, 1.0 / env.physics_hz, args.target)
+    return env, fly
 
 def _validate_against(args: argparse.Namespace) -> int:
     from rcac_companion.progress import progress_bar
