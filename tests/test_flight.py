@@ -22,9 +22,9 @@ from sim.vehicles import X500
 from sim_helpers import api_url, running_vehicle
 
 SPEED = 10.0  # a tenth of the flight time; twice that is at the edge on a busy 2-core machine
-# Flights scored against validate: COM_OF_LOSS_T 1 s is 0.1 s of wall time at 10x, and a busy
-# 2-core machine can hold the app back that long; 3 s keeps a stall from ending the flight.
-PATIENT = {"COM_OF_LOSS_T": 3.0}
+# A busy 2-core machine can hold the app back 0.1 s of wall time, 1 s of the vehicle's at 10x:
+# the simulated vehicle's offboard-loss timeout has a wall-time floor for that (0.3 s: 3 vehicle
+# seconds here, sim.mavlink_vehicle.OFFBOARD_LOSS_MIN_WALL_S).
 
 
 @pytest.fixture
@@ -69,7 +69,7 @@ def validate_prediction(gains, seeds=3, feedforward=False):
 # ---------------------------------------------------------------- flights
 @pytest.mark.slow
 def test_learn_then_fly_helix_lands_verified_and_as_validate_predicts(gains_file, tmp_path):
-    with running_vehicle(PATIENT, speed_factor=SPEED, boot_s=0.5) as v:
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
         rrd = tmp_path / "fly.rrd"
         code, doc, err = fly(["helix", "--gains", str(gains_file), "--clamp", "--connect",
                               api_url(v), "--speed-factor", str(SPEED), "--rerun",
@@ -111,7 +111,7 @@ def test_learn_then_fly_helix_lands_verified_and_as_validate_predicts(gains_file
 def test_uploaded_gains_change_the_flight_as_validate_says(tmp_path):
     rms = {}
     for name in ("baseline", "degraded"):
-        with running_vehicle(PATIENT, speed_factor=SPEED, boot_s=0.5, seed=1) as v:
+        with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=1) as v:
             code, doc, err = fly(["helix", "--params", name, "--allow-out-of-range",
                                   "--connect", api_url(v), "--speed-factor", str(SPEED),
                                   "--no-record"], tmp_path)
