@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import tomli_w
 
 from rcac_companion.errors import GainsFileError
 from sim.toml_fields import REQUIRED, Fields, read_toml
@@ -97,6 +96,8 @@ class GainSet:
 
 def save_gains(gains: GainSet, path: Path) -> Path:
     """Write a gains file atomically (a partial file is never left behind)."""
+    import tomli_w  # here: the install compiles the kernels that import this module without it
+
     lines = [
         "# rcac-companion gains file: 18 P-PI gains [k_p1, k_p2, k_i] per loop, SI units.",
         f'format = "{FORMAT}"',

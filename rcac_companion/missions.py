@@ -39,9 +39,9 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from rcac_companion.errors import MissionError
+from sim.aot import njit
 from sim.toml_fields import REQUIRED, Fields, read_toml
 
 FRAMES = ("local_ned",)

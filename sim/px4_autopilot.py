@@ -30,8 +30,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from sim.aot import njit
 from sim.px4_parameters import PX4_PARAMETERS, check_parameters
 
 G = 9.80665  # PX4's CONSTANTS_ONE_G [m/s^2]

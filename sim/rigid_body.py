@@ -20,8 +20,8 @@ renormalize it after each step.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from sim.aot import njit
 from sim.rotations import quat_to_rotation
 
 STATE_SIZE = 13

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from sim.aot import njit
 
 
 @njit(cache=True, inline="always")

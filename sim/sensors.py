@@ -22,8 +22,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.signal
-from numba import njit
+
+from sim.aot import njit
 
 # columns of the per-tick noise table
 N_POS, N_VEL, N_ATT, N_GYRO = 0, 3, 6, 9
@@ -122,10 +122,11 @@ class SensorProfile:
         velocity, attitude, gyro (3 each), the estimator's error included."""
         return SensorNoise(self, rate_hz, rng).next(ticks)
 
-
     def gyro_filter(self, rate_hz: float) -> np.ndarray:
         """Biquad coefficients ``[b0, b1, b2, a1, a2]`` of the gyro low-pass at ``rate_hz``
         (a pass-through if there is no filter or the cutoff is at or above Nyquist)."""
+        import scipy.signal  # here: the install compiles this module's kernels without scipy
+
         if self.gyro_cutoff_hz is None or self.gyro_cutoff_hz >= 0.5 * rate_hz:
             return np.array([1.0, 0.0, 0.0, 0.0, 0.0])
         sos = scipy.signal.butter(2, self.gyro_cutoff_hz, fs=rate_hz, output="sos")[0]
@@ -180,6 +181,8 @@ class _AxisErrorFilter:
         self.z_lag = np.zeros(1)
 
     def next(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        import scipy.signal
+
         ev = self.sogm_v.next(rng, n)
         if self.b_fast:
             fast, self.z_fast = scipy.signal.lfilter([self.b_fast], [1.0, -self.a_fast],
@@ -204,6 +207,8 @@ class _Sogm:
         self.z = np.zeros(2)
 
     def next(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        import scipy.signal
+
         if not self.sigma:
             return np.zeros(n)
         y, self.z = scipy.signal.lfilter(self.b, self.den, rng.standard_normal(n), zi=self.z)

@@ -20,8 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from sim.aot import njit
 from sim.rigid_body import normalize_quaternion, rigid_body_derivative_forced
 from sim.rotations import quat_to_rotation
 from sim.vehicle_profile import VehicleProfile

@@ -31,8 +31,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from sim.aot import kernel, njit
 from sim.environment import TargetEnvironment
 from sim.px4_autopilot import S_Q_SP, S_SIZE, S_THRUST, parameter_vector, px4_update
 from sim.px4_parameters import CONTROL_PARAMETERS
@@ -111,6 +111,12 @@ def _advance(x, steps, h, rate_every, pos_every, att_every, delay, plant, rotor_
         else:
             counters[C_CONTACT] = 0
         counters[C_STEP] += 1
+
+
+advance_kernel = kernel(_advance, """void(f8[::1], i8, f8, i8, i8, i8, i8, f8[::1], f8[:,::1],
+    f8[::1], f8[:,::1], f8[:,::1], f8[::1], f8[:,::1], f8[:,::1], f8[::1], f8[::1], b1, f8[::1],
+    f8[:,::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8[::1], i8[::1], f8[:,::1])""")
+""":func:`_advance`, precompiled at install (:mod:`sim.aot`)."""
 
 
 @dataclass(frozen=True)
@@ -215,12 +221,12 @@ class VehicleModel:
             rest = self.noise[self.counters[C_NOISE]:]
             self.noise = np.vstack([rest, self.sensor_noise.next(NOISE_BLOCK_TICKS)])
             self.counters[C_NOISE] = 0
-        _advance(self.x, steps, self.h, env.rate_every, env.position_every, env.attitude_every,
-                 env.delay_steps, self.plant, self.rotor_xy, self.rotor_dir,
-                 self.wind.next(steps), self.noise, self.gyro_coef, self.gyro_state, self.line,
-                 self.ref, self.position_valid, self.active, self.prm, self.mixer, self.mem,
-                 self.u, self.w_cmd, self.meas, self.ground_z_m, self.glitch, self.counters,
-                 self.work)
+        advance_kernel(self.x, steps, self.h, env.rate_every, env.position_every,
+                       env.attitude_every, env.delay_steps, self.plant, self.rotor_xy,
+                       self.rotor_dir, self.wind.next(steps), self.noise, self.gyro_coef,
+                       self.gyro_state, self.line, self.ref, self.position_valid, self.active,
+                       self.prm, self.mixer, self.mem, self.u, self.w_cmd, self.meas,
+                       self.ground_z_m, self.glitch, self.counters, self.work)
 
     # ------------------------------------------------------------------ outputs
     @property

@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
 
 
 @dataclass(frozen=True)
@@ -36,6 +35,8 @@ def wind_series(profile: WindProfile, n: int, dt_s: float, rng: np.random.Genera
     Gusts: ``g[k+1] = a g[k] + sigma sqrt(1 - a^2) e[k]`` with ``a = exp(-dt / tau)``,
     started in its stationary distribution, so every sample has standard deviation sigma.
     """
+    import scipy.signal  # here: the install compiles the kernels that import this without scipy
+
     out = np.tile(np.asarray(profile.mean_ned_m_s, dtype=float), (n, 1))
     if profile.gust_std_m_s > 0.0:
         a = math.exp(-dt_s / profile.gust_time_constant_s)
@@ -62,6 +63,8 @@ class WindStream:
 
     def next(self, n: int) -> np.ndarray:
         """The next ``n`` samples, shape (n, 3), world NED [m/s]."""
+        import scipy.signal
+
         out = np.tile(self.mean, (n, 1))
         if self.zi is not None:
             sigma = self.profile.gust_std_m_s

@@ -52,12 +52,17 @@ def test_every_subcommand_help_loads_none_of_the_heavy_libraries(tmp_path):
     assert not loaded & set(HEAVY), sorted(loaded & set(HEAVY))
 
 
-def test_learn_without_plots_loads_numba_but_not_scipy_signal_matplotlib_or_the_flight(
+def test_learn_without_plots_loads_no_scipy_signal_matplotlib_or_flight_code(
         tmp_path):
     loaded = modules_after(
         "from rcac_companion.cli import main\n"
         f"main(['learn', '--duration', '1', '--no-plots', '--out', {str(tmp_path / 'g.toml')!r}])",
         tmp_path)
-    assert "numba" in loaded  # the probe sees what learn loads
+    # numba only when learn's kernels run just in time (not precompiled: sim/aot.py)
+    from sim import aot
+
+    precompiled = aot.status("rcac_companion.learning.learn").precompiled
+    assert ("numba" in loaded) is not precompiled
+    assert "rcac_companion.learning.learn" in loaded  # the probe sees what learn loads
     unwanted = {"scipy.signal", "matplotlib", "mavsdk", "rerun", "pymavlink", "mcap", "pyulog"}
     assert not loaded & unwanted, sorted(loaded & unwanted)

@@ -29,9 +29,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from rcac_companion.errors import Choice
+from sim.aot import njit
 from sim.rotations import euler321_rates, quat_to_rotation, rotation_to_euler321, wrap_pi
 
 

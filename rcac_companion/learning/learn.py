@@ -26,7 +26,6 @@ from datetime import UTC
 from functools import cached_property
 
 import numpy as np
-from numba import njit
 
 from rcac_companion.errors import DivergedError
 from rcac_companion.gains import LOOPS
@@ -51,6 +50,7 @@ from rcac_companion.learning.controller import (
 from rcac_companion.learning.hyperparameters import Hyperparameters, filter_arrays
 from rcac_companion.learning.rcac import block_size, rcac_derivative, rcac_gains
 from rcac_companion.missions import Mission, reference
+from sim.aot import kernel, njit
 from sim.rigid_body import STATE_SIZE as BODY_SIZE
 from sim.rigid_body import normalize_quaternion, rigid_body_derivative
 from sim.rotations import quat_to_rotation, rotation_to_euler321
@@ -394,6 +394,18 @@ def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max
     return STATUS_OK, t, h, row, srow, evals
 
 
+# The three entry points Python calls, precompiled at install (sim.aot); the types are those
+# ClosedLoop.args() and simulate() pass.
+_LOOP_ARGS = """f8[::1], f8[::1], i8, f8[::1], f8, f8[:,:,::1], f8[:,::1], f8[:,::1], i8[::1],
+    i8[::1], f8[::1], f8[:,::1], b1, f8[:,::1]"""
+rhs_kernel = kernel(closed_loop_rhs, f"void(f8, f8[::1], f8[::1], f8[::1], {_LOOP_ARGS}, f8[::1])")
+rk4_kernel = kernel(rk4_integrate, "UniTuple(i8, 3)(f8[::1], f8, i8, i8, i8, f8[:,::1], i8, "
+                    f"f8[:,:,::1], {_LOOP_ARGS})")
+dopri5_kernel = kernel(dopri5_integrate, "Tuple((i8, f8, f8, i8, i8, i8))(f8[::1], f8, f8, f8, "
+                       "f8, f8[::1], f8[::1], b1, f8, f8, f8, b1, f8[:,::1], i8, f8[:,:,::1], "
+                       f"f8[::1], i8, {_LOOP_ARGS})")
+
+
 @dataclass(frozen=True)
 class ClosedLoop:
     """Everything the compiled right-hand side needs, built from plain settings.
@@ -426,7 +438,7 @@ class ClosedLoop:
         o = RCAC_START
         for i in range(6):
             offs[i] = o
-            o += block_size(N_GAINS, int(orders[i]))
+            o += block_size.py_func(N_GAINS, int(orders[i]))
         v = self.vehicle
         plant = np.array([v.mass_kg, *v.inertia_kg_m2, v.gravity_m_s2])
         fixed = np.zeros((6, 3)) if self.fixed_gains is None else np.asarray(
@@ -438,7 +450,7 @@ class ClosedLoop:
 
     def state_size(self) -> int:
         args = self.args()
-        return int(args[9][-1] + block_size(N_GAINS, int(args[8][-1])))
+        return int(args[9][-1] + block_size.py_func(N_GAINS, int(args[8][-1])))
 
     def initial_state(self) -> np.ndarray:
         """At rest at the origin, integrators and CT-RCAC data empty; level unless the
@@ -459,7 +471,7 @@ class ClosedLoop:
 
         def f(t: float, x: np.ndarray) -> np.ndarray:
             dx = np.empty_like(x)
-            closed_loop_rhs(t, x, dx, out, *args, work)
+            rhs_kernel(t, x, dx, out, *args, work)
             return dx
 
         return f
@@ -468,7 +480,7 @@ class ClosedLoop:
         """The output vector (layout OUT_*) at one state."""
         dx = np.empty_like(x)
         out = np.empty(OUT_SIZE)
-        closed_loop_rhs(float(t), x, dx, out, *self.args(), np.empty(N_GAINS * N_GAINS))
+        rhs_kernel(float(t), x, dx, out, *self.args(), np.empty(N_GAINS * N_GAINS))
         return out
 
 
@@ -689,7 +701,7 @@ def _run_rk4(loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step_s,
     status, done, row = STATUS_OK, 0, 0
     bounds = np.linspace(0, nsteps, min(chunks, nsteps) + 1).astype(np.int64)
     for c in range(bounds.size - 1):
-        status, steps, row = rk4_integrate(x, h, int(bounds[c]), int(bounds[c + 1] - bounds[c]),
+        status, steps, row = rk4_kernel(x, h, int(bounds[c]), int(bounds[c + 1] - bounds[c]),
                                            record_every, hist, row, stages, *args)
         done += steps
         if progress is not None:
@@ -726,7 +738,7 @@ def _run_dopri5(loop, x, duration_s, step_s, rtol, atol, max_step_s, record_step
         if t >= t_pause:
             continue
         while True:
-            status, t, h, row, srow, _ = dopri5_integrate(
+            status, t, h, row, srow, _ = dopri5_kernel(
                 x, t, duration_s, t_pause, h, k1, out1, fresh, rtol, atol, max_step_s,
                 max_norm, hist, row, stages, stage_h, srow, *args)
             fresh = False

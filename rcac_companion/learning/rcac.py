@@ -40,7 +40,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+
+from sim.aot import njit
 
 
 class NotStrictlyProperError(ValueError):
@@ -240,7 +241,7 @@ class CTRCAC:
     @property
     def state_size(self) -> int:
         """Floats in this loop's state block."""
-        return block_size(self.n_gains, self.filter.order)
+        return block_size.py_func(self.n_gains, self.filter.order)
 
     def initial_state(self) -> np.ndarray:
         """The state at t = 0: filters at rest, no data, so theta* = 0."""

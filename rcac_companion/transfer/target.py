@@ -24,10 +24,10 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
-from numba import njit
 
 from rcac_companion.learning.controller import M_SIZE, ControllerOptions, ppi_update
 from rcac_companion.missions import Mission, reference
+from sim.aot import kernel, njit
 from sim.environment import TargetEnvironment
 from sim.px4_autopilot import S_SIZE, parameter_vector, px4_update
 from sim.rotations import quat_to_rotation, rotation_to_euler321
@@ -249,6 +249,12 @@ def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, pl
     return STATUS_OK, nsteps, row
 
 
+target_loop_kernel = kernel(_target_loop, """UniTuple(i8, 3)(i8, f8[::1], i8, f8, i8, i8, i8, i8,
+    f8[::1], f8[:,::1], f8[::1], f8[:,::1], f8[:,::1], f8[::1], i8, f8[::1], f8, f8, f8[::1],
+    f8[:,::1], f8[:,::1], f8[::1], f8[:,::1], f8, i8, f8[:,::1], f8)""")
+""":func:`_target_loop`, precompiled at install (:mod:`sim.aot`)."""
+
+
 def controller_arrays(controller: TargetController, feedforward: bool):
     """``(px4 parameter vector, (6, 3) gains, law options)`` for the compiled controllers; the
     unused half is filled with PX4 defaults or zeros. ``feedforward`` turns on the law's
@@ -315,7 +321,7 @@ def fly_target(scenario: TargetScenario, controller: TargetController, seed: int
     rec = np.empty((nsteps // record_every + 1, R_SIZE))
     x = hover_state(vehicle, scenario.start_ned_m)
     mission = scenario.mission
-    status, steps, rows = _target_loop(
+    status, steps, rows = target_loop_kernel(
         int(controller.kind), x, nsteps, h, env.rate_every, env.position_every,
         env.attitude_every, env.delay_steps, plant, rotor_xy, rotor_dir, wind, noise, gyro_coef,
         int(mission.kind), mission.params, float(mission.yaw_rad), float(scenario.feedforward),
