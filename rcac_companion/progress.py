@@ -1,4 +1,5 @@
-"""A progress bar on stderr for long work; silent when stderr is not a terminal."""
+"""Progress on stderr for long work (a bar, or a spinner for work of unknown length); silent
+when stderr is not a terminal."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
 
 @contextmanager
@@ -28,3 +29,17 @@ def progress_bar(description: str, enabled: bool = True
             bar.update(task, completed=fraction, note=note)
 
         yield advance
+
+
+@contextmanager
+def waiting(description: str, enabled: bool = True) -> Iterator[None]:
+    """A spinner and the time elapsed while work of unknown length runs (a compile, a start);
+    nothing when stderr is not a terminal, where the caller says when it starts and ends."""
+    console = Console(stderr=True)
+    if not (enabled and console.is_terminal):
+        yield
+        return
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                  console=console, transient=True) as spinner:
+        spinner.add_task(description, total=None)
+        yield

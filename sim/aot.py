@@ -252,6 +252,17 @@ def status(module: str) -> ExtensionStatus:
     return _STATUS[module]
 
 
+def jit_cache_warm(function: LazyDispatcher) -> bool | None:
+    """Whether numba's cache holds a current compilation of ``function`` (so running it just
+    in time loads rather than compiles); None if that cannot be told. Reads numba's cache
+    index through numba's internals, so it is a hint for what to tell a user, never a
+    condition for what to run."""
+    try:
+        return bool(function.dispatcher._cache._cache_file._load_index())
+    except Exception:
+        return None
+
+
 def kernels(module: str) -> list[Kernel]:
     """The kernels ``module`` declared (the module must have been imported)."""
     return list(_KERNELS.get(module, []))

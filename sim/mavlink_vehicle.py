@@ -570,19 +570,34 @@ def allocation_parameters(vehicle: VehicleProfile) -> dict[str, tuple[float, str
             for n, v in alloc.px4_parameters().items()}
 
 
-def run_vehicle(config: SimVehicleConfig, announce=print) -> None:
-    """Run a vehicle until interrupted (Ctrl-C, SIGTERM or the parent process gone);
-    ``announce`` gets one line saying where it listens, starting with ``ready``."""
+def run_vehicle(config: SimVehicleConfig, announce=print, prepare_delay_s: float = 0.0) -> None:
+    """Run a vehicle until interrupted (Ctrl-C, SIGTERM or the parent process gone).
+
+    ``announce`` gets one line saying where it listens, starting with ``ready``, once the
+    physics is compiled and the vehicle answers; before it, when the physics must be
+    compiled just in time (not precompiled at install: :mod:`sim.aot`), a line starting with
+    ``compiling:``, and after it a line ``physics: HOW in S s``. ``prepare_delay_s`` makes
+    that step take so much longer (as a compile on a slow machine: for tests)."""
     import signal
 
-    vehicle = SimulatedVehicle(config)
+    from sim import aot
+    from sim.vehicle_model import _advance, prepare_physics
+
+    parent = os.getppid()  # before the compile: a parent that dies during it is seen too
+    vehicle = SimulatedVehicle(config)  # binds the ports: one in use fails at once
     ports = config.ports
+    status = aot.status("sim.vehicle_model")
+    if prepare_delay_s > 0.0 or (not status.precompiled and not aot.jit_cache_warm(_advance)):
+        announce(f"compiling: the simulated vehicle's physics (numba, first run only, cached "
+                 f"afterwards; not precompiled: {status.reason or 'a delay for tests'})")
+    t0 = time.monotonic()
+    how = prepare_physics(config.vehicle, config.environment)
+    time.sleep(prepare_delay_s)
 
     def _terminate(signum, frame):
         vehicle._stop.set()
 
     signal.signal(signal.SIGTERM, _terminate)
-    parent = os.getppid()
 
     def _watch_parent():
         while not vehicle._stop.wait(0.5):
@@ -590,6 +605,7 @@ def run_vehicle(config: SimVehicleConfig, announce=print) -> None:
                 vehicle._stop.set()
 
     threading.Thread(target=_watch_parent, daemon=True).start()
+    announce(f"physics: {how} in {time.monotonic() - t0:.1f} s")
     announce(f"ready: simulated PX4 v1.15 vehicle ({config.vehicle.name}, seed {config.seed}, "
              f"speed x{config.speed_factor:g}), system 1; ground-station link "
              f"{config.bind_address}:{ports['gcs'][0]} -> {config.remote_address}:"

@@ -113,6 +113,21 @@ def _advance(x, steps, h, rate_every, pos_every, att_every, delay, plant, rotor_
         counters[C_STEP] += 1
 
 
+def prepare_physics(vehicle: VehicleProfile, environment: TargetEnvironment | None = None
+                    ) -> str:
+    """Make the physics kernel ready before a vehicle needs it: one frame of a throwaway model
+    loads the precompiled kernel, or compiles it just in time (numba, 10-30 s the first time
+    on a machine). Returns how: ``precompiled``, ``numba cache`` or ``compiled``."""
+    from sim import aot
+
+    if aot.status(__name__).precompiled:
+        how = "precompiled"
+    else:
+        how = "numba cache" if aot.jit_cache_warm(_advance) else "compiled"
+    VehicleModel(vehicle, environment).advance_frame()
+    return how
+
+
 advance_kernel = kernel(_advance, """void(f8[::1], i8, f8, i8, i8, i8, i8, f8[::1], f8[:,::1],
     f8[::1], f8[:,::1], f8[:,::1], f8[::1], f8[:,::1], f8[:,::1], f8[::1], f8[::1], b1, f8[::1],
     f8[:,::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8[::1], i8[::1], f8[:,::1])""")

@@ -70,6 +70,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         metavar="N,E,D", help="its position offset (default 3,0,0 m)")
     faults.add_argument("--glitch-duration", type=positive_seconds, default=2.0, metavar="S",
                         help="its length (default 2 s)")
+    # tests of a slow first start (a cold compile): the physics takes this much longer
+    sv.add_argument("--prepare-delay", type=seconds_type(MAX_BOOT_S, positive=False),
+                    default=0.0, help=argparse.SUPPRESS)
     sv.add_argument("--stats", type=Path, default=None, metavar="FILE",
                     help="write the run's statistics (JSON) here on exit")
     sv.set_defaults(func=cmd_sim_vehicle)
@@ -95,7 +98,8 @@ def cmd_sim_vehicle(args: argparse.Namespace) -> int:
     unknown = [n for n in args.refuse_param if n not in _px4_names()]
     if unknown:
         raise RcacError(f"--refuse-param: unknown parameter(s) {', '.join(unknown)}")
-    run_vehicle(config, announce=lambda line: print(line, flush=True))
+    run_vehicle(config, announce=lambda line: print(line, flush=True),
+                prepare_delay_s=args.prepare_delay)
     return 0
 
 

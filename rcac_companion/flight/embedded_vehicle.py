@@ -2,21 +2,31 @@
 ``rcac-companion sim-vehicle`` on the first free instance (ports 14540 + N, 14580 + N,
 14550 + N, 18570 + N), so that a PX4 SITL or another simulated vehicle on this machine is
 never disturbed. The child stops with the flight, and by itself if the parent dies.
+
+Starting waits until the child says ``ready``: its physics is then compiled and it answers,
+so the connect timeout that follows never runs into a compile. Where the physics was not
+precompiled at install (:mod:`sim.aot`), the child compiles it first (10-30 s, once per
+machine); the wait says so, with a spinner on a terminal, and how long it took.
 """
 
 from __future__ import annotations
 
+import asyncio
 import os
 import socket
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 
 from rcac_companion.errors import RcacError
+from rcac_companion.progress import waiting
 
 API_REMOTE, API_LOCAL, GCS_REMOTE, GCS_LOCAL = 14540, 14580, 14550, 18570
-READY_TIMEOUT_S = 180.0  # the first start compiles the physics (numba, cached afterwards)
+READY_TIMEOUT_S = 900.0
+"""Longest wait for ``ready`` [s]: a just-in-time compile of the physics takes 10-30 s here
+and machines differ by up to 5x; the wait is shown, so a long bound costs nothing."""
 
 
 def _udp_free(port: int) -> bool:
@@ -62,22 +72,55 @@ class EmbeddedVehicle:
         """Where ``fly`` listens for the vehicle (its API link sends there)."""
         return f"udpin://127.0.0.1:{API_REMOTE + self.instance}"
 
-    def start(self) -> EmbeddedVehicle:
+    def start(self, say: Callable[[str], None] | None = None) -> EmbeddedVehicle:
+        """Start the child and wait until it answers (blocking). ``say`` hears when its
+        physics must be compiled first, and how long that took."""
+        say = say or (lambda line: None)
         cmd = [sys.executable, "-m", "rcac_companion.cli", "sim-vehicle", "--instance",
                str(self.instance), "--speed-factor", repr(self.speed_factor), *self.args]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        t0 = time.monotonic()
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._log, text=True,
                                      env=env)
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while time.monotonic() < deadline:
-            line = self.proc.stdout.readline()
-            if line.startswith("ready"):
-                self.banner = line.strip()
-                return self
-            if not line and self.proc.poll() is not None:
-                break
+        compiling = None
+        try:
+            while time.monotonic() < t0 + READY_TIMEOUT_S:
+                line = self.proc.stdout.readline()
+                if line.startswith("compiling:"):
+                    say("compiling the simulated vehicle's physics, first run only (numba; "
+                        "cached afterwards) ...")
+                    compiling = waiting("compiling the simulated vehicle's physics")
+                    compiling.__enter__()
+                elif line.startswith("physics:") and compiling is not None:
+                    compiling.__exit__(None, None, None)
+                    compiling = None
+                    say(f"compiled; the simulated vehicle answered after "
+                        f"{time.monotonic() - t0:.1f} s (next time it starts at once)")
+                elif line.startswith("ready"):
+                    self.banner = line.strip()
+                    return self
+                elif not line and self.proc.poll() is not None:
+                    break
+        finally:
+            if compiling is not None:
+                compiling.__exit__(None, None, None)
+        code = self.proc.poll()
+        cause = self.last_error()
         self.stop()
-        raise RcacError(f"the simulated vehicle did not start: {self.last_error() or 'timeout'}")
+        if code is None:
+            raise RcacError(f"the simulated vehicle did not answer within {READY_TIMEOUT_S:g} "
+                            "s" + (f": {cause}" if cause else ""))
+        raise RcacError(f"the simulated vehicle exited while starting (status {code}): "
+                        f"{cause or 'no message'}")
+
+    async def start_async(self, say: Callable[[str], None] | None = None) -> EmbeddedVehicle:
+        """:meth:`start` without blocking the event loop; cancelled (Ctrl-C), it stops the
+        child, which ends the wait."""
+        try:
+            return await asyncio.get_running_loop().run_in_executor(None, self.start, say)
+        except BaseException:
+            self.stop()
+            raise
 
     def last_error(self) -> str:
         self._log.seek(0)

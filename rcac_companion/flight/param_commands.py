@@ -18,7 +18,6 @@ async def with_autopilot(url_text: str | None, vehicle_name: str, say,
                          work: Callable[[Autopilot], Awaitable[dict]],
                          connect_timeout_s: float = 20.0) -> dict:
     """Run ``work`` on a connected autopilot (the embedded simulated vehicle if no URL)."""
-    import asyncio
 
     from rcac_companion.flight.embedded_vehicle import EmbeddedVehicle
 
@@ -27,7 +26,7 @@ async def with_autopilot(url_text: str | None, vehicle_name: str, say,
         embedded = EmbeddedVehicle(["--vehicle", vehicle_name, "--boot-time", "0"], 1.0)
         say(f"no --connect: using a fresh simulated vehicle (instance {embedded.instance}); "
             "give --connect URL for a real one")
-        await asyncio.get_running_loop().run_in_executor(None, embedded.start)
+        await embedded.start_async(say)
         url_text = embedded.url
     ap = None
     try:

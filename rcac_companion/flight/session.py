@@ -296,7 +296,7 @@ async def fly_session(req: FlyRequest) -> dict:
                                    req.plan.speed_factor)
         say(f"no --connect: starting the simulated vehicle (instance {embedded.instance}, "
             f"speed x{req.plan.speed_factor:g})")
-        await asyncio.get_running_loop().run_in_executor(None, embedded.start)
+        await embedded.start_async(say)
         url_text = embedded.url
     try:
         url = parse_connection_url(url_text)
