@@ -1,10 +1,12 @@
-"""Terminal tables of results (rich; plain text when stdout is not a terminal)."""
+"""Terminal tables of results (rich; plain text when stdout is not a terminal), each a
+:class:`~rcac_companion.fitted_tables.FittedTable`: split, never cut, when the console is narrow."""
 
 from __future__ import annotations
 
 from rich.console import Console
-from rich.table import Table
+from rich.markup import escape
 
+from rcac_companion.fitted_tables import FittedTable
 from rcac_companion.gains import LOOPS
 from rcac_companion.learning.paper import PAPER_GAINS
 
@@ -13,17 +15,18 @@ def _fmt(v: float) -> str:
     return f"{v:.4g}"
 
 
-def print_learning_summary(summary: dict, mission_name: str) -> None:
+def print_learning_summary(summary: dict, mission_name: str,
+                           console: Console | None = None) -> None:
     """The 18 learned gains next to the paper's table, the final errors, and where files went."""
-    console = Console()
+    console = console or Console()
     paper = PAPER_GAINS.get(mission_name)
-    table = Table(title=f"learned gains, {mission_name} ({summary['duration_s']:g} s, "
-                  f"hyperparameters {summary['hyperparameters']})")
-    table.add_column("loop")
+    table = FittedTable(title=f"learned gains, {mission_name} ({summary['duration_s']:g} s, "
+                        f"hyperparameters {summary['hyperparameters']})")
+    table.add_column("loop", justify="left", key=True)
     for g in ("k_p1", "k_p2", "k_i"):
-        table.add_column(g, justify="right")
+        table.add_column(g, group="learned")
     if paper:
-        table.add_column(f"paper \\[k_p1, k_p2, k_i] ({mission_name})", justify="right")
+        table.add_column(f"paper ({mission_name})\n\\[k_p1, k_p2, k_i]", group="paper")
     for loop in LOOPS:
         row = [loop, *(_fmt(v) for v in summary["gains"][loop])]
         if paper:
@@ -42,31 +45,34 @@ def print_learning_summary(summary: dict, mission_name: str) -> None:
         console.print(f"{len(summary['plots'])} figures in {summary['plots'][0].rsplit('/', 1)[0]}")
 
 
-def print_validation(cmp, out_dir, n_plots: int) -> None:
+def print_validation(cmp, out_dir, n_plots: int, console: Console | None = None) -> None:
     """RMS table of a transfer comparison: mean (and std below) over seeds, ratio to
     baseline. Position in cm, yaw in mrad, thrust in N, torque in mN m, to fit a terminal."""
     from rich import box
 
     from rcac_companion.transfer.validate import METRICS
 
-    console = Console()
+    console = console or Console()
     sc = cmp.scenario
-    table = Table(title=f"{sc.mission.name} on {sc.vehicle.name}, {sc.duration_s:g} s, RMS after "
-                  f"{sc.settle_s:g} s, mean / std over {len(cmp.seeds)} seeds, "
-                  f"{'velocity feed-forward' if sc.feedforward else 'position-only setpoints'}",
-                  box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    setpoints = "velocity feed-forward" if sc.feedforward else "position-only setpoints"
+    table = FittedTable(title=f"{sc.mission.name} on {sc.vehicle.name}, {sc.duration_s:g} s, "
+                        f"RMS after {sc.settle_s:g} s, mean / std over {len(cmp.seeds)} seeds, "
+                        f"{setpoints}",
+                        box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
     scale = {"yaw": (1e3, "mrad"), "thrust": (1.0, "N"), "tau_x": (1e3, "mNm"),
              "tau_y": (1e3, "mNm"), "tau_z": (1e3, "mNm")}
-    table.add_column("controller", no_wrap=True)
-    for m in METRICS:
+    table.add_column("controller", justify="left", key=True)
+    groups = [("error" if m in ("x", "y", "z", "horizontal", "yaw") else "actuation")
+              for m in METRICS]
+    for m, group in zip(METRICS, groups):
         name = {"horizontal": "xy", "thrust": "T"}.get(m, m)
-        table.add_column(f"{name}\n{scale.get(m, (100.0, 'cm'))[1]}", justify="right",
-                         no_wrap=True, min_width=5)
+        table.add_column(f"{name}\n{scale.get(m, (100.0, 'cm'))[1]}", group=group, min_width=5)
     ratios = []
     for label in cmp.runs:
         s = cmp.summary(label)
-        if not s["stable"]:
-            table.add_row(label, "unstable", *[""] * (len(METRICS) - 1))
+        if not s["stable"]:  # "unstable" opens each group, so that every part says it
+            table.add_row(label, *("unstable" if i == 0 or groups[i - 1] != g else ""
+                                   for i, g in enumerate(groups)))
             continue
         table.add_row(label, *(f"{s['rms'][m] * scale.get(m, (100.0,))[0]:.2f}" for m in METRICS))
         table.add_row("", *(f"[dim]{s['spread'][m] * scale.get(m, (100.0,))[0]:.2f}[/dim]"
@@ -87,13 +93,13 @@ def print_validation(cmp, out_dir, n_plots: int) -> None:
     console.print(f"comparison.json and {n_plots} figures in {out_dir}")
 
 
-def print_params(mapped, params_file, json_file) -> None:
+def print_params(mapped, params_file, json_file, console: Console | None = None) -> None:
     """The mapped PX4 parameters and the mapping's report."""
-    console = Console()
-    table = Table(title=f"PX4 parameters ({mapped.mapping.value} mapping)")
-    table.add_column("parameter")
-    table.add_column("value", justify="right")
-    table.add_column("before clamping", justify="right")
+    console = console or Console()
+    table = FittedTable(title=f"PX4 parameters ({mapped.mapping.value} mapping)")
+    table.add_column("parameter", justify="left", key=True)
+    table.add_column("value")
+    table.add_column("before clamping")
     for name, value in mapped.values.items():
         before = mapped.unclamped[name]
         table.add_row(name, f"{value:.6g}", "" if before == value else f"{before:.6g}")
@@ -103,18 +109,20 @@ def print_params(mapped, params_file, json_file) -> None:
     console.print(f"written: {params_file} and {json_file}")
 
 
-def print_tune(summary: dict) -> None:
+def print_tune(summary: dict, console: Console | None = None) -> None:
     """Leaderboard of a hyperparameter search."""
-    console = Console()
+    from rich import box
+
+    console = console or Console()
     board = summary["leaderboard"]
-    table = Table(title=f"tune {summary['method']}, objective {summary['objective']}, "
-                  f"{', '.join(summary['missions'])}: best of {summary['points']} points")
-    table.add_column("rank", justify="right")
-    table.add_column("point", justify="right")
-    table.add_column("score", justify="right")
+    table = FittedTable(title=f"tune {summary['method']}, objective {summary['objective']}, "
+                        f"{', '.join(summary['missions'])}: best of {summary['points']} points",
+                        box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    for key in ("rank", "point", "score"):
+        table.add_column(key, key=True)
     names = list(board[0]["values"]) if board else []
     for name in names:
-        table.add_column(name, justify="right")
+        table.add_column(escape(name))
     for rank, row in enumerate(board, 1):
         table.add_row(str(rank), str(row["index"]), f"{row['score']:.4g}",
                       *(f"{row['values'][n]:.4g}" for n in names))
@@ -128,14 +136,16 @@ def print_tune(summary: dict) -> None:
     console.print(f"results: {summary['results']}")
 
 
-def print_parameter_diff(rows: list[dict], label: str) -> None:
+def print_parameter_diff(rows: list[dict], label: str,
+                         console: Console | None = None) -> None:
     """The parameters an upload would change: name, the vehicle's value, the new one."""
     from rich import box
 
-    console = Console()
-    table = Table(title=f"parameters: vehicle -> {label}", box=box.SIMPLE_HEAD)
-    for col in ("parameter", "vehicle", "new", ""):
-        table.add_column(col, justify="left" if col == "parameter" else "right")
+    console = console or Console()
+    table = FittedTable(title=f"parameters: vehicle -> {escape(label)}", box=box.SIMPLE_HEAD)
+    table.add_column("parameter", justify="left", key=True)
+    for col in ("vehicle", "new", ""):
+        table.add_column(col)
     for r in rows:
         cur = "-" if r["current"] is None else f"{r['current']:.6g}"
         table.add_row(r["name"], cur, f"{r['target']:.6g}", "changes" if r["changes"] else "")
@@ -144,32 +154,34 @@ def print_parameter_diff(rows: list[dict], label: str) -> None:
     console.print(f"{n} of {len(rows)} parameters would change")
 
 
-def print_against(doc: dict) -> None:
-    """Real vs predicted figures per real flight (position cm, yaw mrad), one row each, the
-    prediction's ratio to the real horizontal RMS, and each parameter set over the baseline."""
+def print_against(doc: dict, console: Console | None = None) -> None:
+    """Real vs predicted figures per real flight (position cm, yaw mrad), the real row and the
+    prediction below it, the prediction's ratio to the real horizontal RMS, and each
+    parameter set over the baseline."""
     from rich import box
 
-    console = Console()
-    table = Table(title=f"real PX4 flights and the target model ({doc['vehicle']}, "
-                  f"environment {doc['environment']}, {doc['seeds']} seeds): RMS of estimate "
-                  "minus setpoint", box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
-    columns = (("horizontal", "xy", 100, ".1f"), ("x", "x", 100, ".1f"),
-               ("y", "y", 100, ".1f"), ("z", "z", 100, ".1f"), ("yaw", "yaw", 1e3, ".1f"),
-               ("roll_std_deg", "roll std deg", 1.0, ".1f"),
-               ("tilt_max_deg", "tilt max", 1.0, ".0f"),
-               ("roll_rate_rms", "p rms rad/s", 1.0, ".2f"))
-    table.add_column("flight", no_wrap=True)
-    table.add_column("")
-    for _, head, _, _ in columns:
-        table.add_column(head, justify="right")
-    table.add_column("pred/real", justify="right")
+    console = console or Console()
+    table = FittedTable(title=f"real PX4 flights and the target model ({doc['vehicle']}, "
+                        f"environment {doc['environment']}, {doc['seeds']} seeds): RMS of "
+                        "estimate minus setpoint, each flight and its prediction below",
+                        box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    columns = (("horizontal", "xy\ncm", 100, ".1f", "error"), ("x", "x\ncm", 100, ".1f", "error"),
+               ("y", "y\ncm", 100, ".1f", "error"), ("z", "z\ncm", 100, ".1f", "error"),
+               ("yaw", "yaw\nmrad", 1e3, ".1f", "error"),
+               ("roll_std_deg", "roll\nsd\ndeg", 1.0, ".1f", "attitude"),
+               ("tilt_max_deg", "tilt\nmax\ndeg", 1.0, ".0f", "attitude"),
+               ("roll_rate_rms", "p\nRMS\nrad/s", 1.0, ".2f", "attitude"))
+    table.add_column("flight", justify="left", key=True)
+    for _, head, _, _, group in columns:
+        table.add_column(head, group=group)
+    table.add_column("pred/\nreal", group="ratio")
     for f in doc["flights"]:
         for which in ("real", "predicted"):
             row = f[which]
             cells = ["-" if row.get(k) is None else f"{row[k] * s:{fmt}}"
-                     for k, _, s, fmt in columns]
+                     for k, _, s, fmt, _ in columns]
             ratio = f["ratio"].get("horizontal") if which == "predicted" else None
-            table.add_row(f["label"] if which == "real" else "", which, *cells,
+            table.add_row(escape(f["label"]) if which == "real" else "  predicted", *cells,
                           "" if ratio is None else f"{ratio:.2f}",
                           end_section=which == "predicted")
     console.print(table)
