@@ -3,11 +3,11 @@
 Piped to a file, rich renders at 80 columns (or ``COLUMNS``) and used to fit a wide table by
 cutting its cells: ``validate --against`` printed ``171…`` for 171.5 mrad and ``pre…`` for
 "predicted", the replay's segment table wrapped "initial parameters (19 changed)" over two
-lines. Each table of cli/tables.py is rendered from realistic inputs (the figures of the
-shared PX4 SITL flights and of this tool's own runs) at 80 and 60 columns and checked: every
-number of the input is a whole word of the output, every row label is whole on one line, no
-line is wider than the console and no ellipsis appears; on a wide console the table is one
-table. The real command is run piped for ``validate --against``.
+lines. Each table here is rendered from realistic inputs (the figures of the shared PX4 SITL
+flights and of this tool's own runs) at 80 and 60 columns and checked: every number of the
+input is a whole word of the output, every row label is whole on one line, no line is wider
+than the console and no ellipsis appears; on a wide console the table is one table. The
+real command is run piped for ``validate --against``, ``report`` and ``replay``.
 """
 
 from __future__ import annotations
@@ -211,7 +211,101 @@ def test_against_of_the_shared_flights_is_one_table_at_80_columns():
     assert continued(render(print_against, AGAINST, width=WIDE)) == 0
 
 
-# --- learn, validate, params, tune ----------------------------------------------------
+# --- report and replay -------------------------------------------------------------------
+
+def report_flight(position_m: tuple, yaw_rad: float, actuation: tuple | None = None,
+                  unit: str = "normalized") -> dict:
+    rms = dict(zip(("x", "y", "z", "horizontal"), position_m), yaw=yaw_rad)
+    keys = ("thrust", "tau_x", "tau_y", "tau_z")
+    rms |= dict(zip(keys, actuation or (None,) * 4))
+    units = {k: "m" for k in ("x", "y", "z", "horizontal")} | {"yaw": "rad"}
+    if actuation:
+        units |= {k: unit for k in keys}
+    unavailable = {} if actuation else {k: "no /samples/actuation channel" for k in keys}
+    return {"rms": rms, "units": units, "unavailable": unavailable, "recovery_note": None}
+
+
+# report of the shared fly/ recordings (ours, no actuation) and a PX4 ULog (normalized)
+REPORT = {"flights": {
+    "baseline": report_flight((0.23877, 0.30206, 0.07649, 0.38504), 0.018607),
+    "degraded": report_flight((0.41471, 0.85077, 0.31076, 0.94646), 0.015381),
+    "learned_sih": report_flight((0.08897, 0.21347, 0.07043, 0.23127), 0.009735),
+    "baseline.ulg": report_flight((0.22424, 0.30921, 0.09313, 0.38196), 0.019119,
+                                  (0.48359, 0.083387, 0.031769, 0.0080701)),
+    "x500 [sim]": report_flight((0.0392, 0.0341, 0.0611, 0.0518), 0.00018,
+                                (20.26, 0.00534, 0.00497, 0.00014), unit="N"),
+}}
+
+
+def report_numbers(doc: dict) -> list[str]:
+    out = []
+    for row in doc["flights"].values():
+        rms = row["rms"]
+        out += [f"{rms[a] * 100:.2f}" for a in ("x", "y", "z", "horizontal")]
+        out.append(f"{rms['yaw'] * 1e3:.2f}")
+        out += [f"{rms[a]:.3g}" for a in ("thrust", "tau_x", "tau_y", "tau_z")
+                if rms[a] is not None]
+    return out
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_report_prints_every_figure_and_label_whole(width):
+    from rcac_companion.records.tables import print_report
+
+    out = render(print_report, REPORT, "OUT", 0, width=width)
+    assert_whole(out, width, report_numbers(REPORT), list(REPORT["flights"]))
+    assert words(out)["normalized"] >= 1
+
+
+def test_report_is_one_table_on_a_wide_console():
+    from rcac_companion.records.tables import print_report
+
+    out = render(print_report, REPORT, "OUT", 0, width=WIDE)
+    assert continued(out) == 0
+    assert_whole(out, WIDE, report_numbers(REPORT), list(REPORT["flights"]))
+
+
+def stats_numbers(stats: dict, units: dict) -> list[str]:
+    from rcac_companion.records.tables import SCALE
+
+    out = []
+    for axis in stats["rms"]:
+        scale = SCALE.get(units[axis], (1.0,))[0]
+        fmt = ".2f" if units[axis] in SCALE else ".4g"
+        out += [format(stats[k][axis] * scale, fmt) for k in ("rms", "max", "p95")
+                if stats[k][axis] is not None]
+        out.append(str(stats["samples_per_axis"][axis]))
+    return out
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_replay_of_a_px4_ulog_prints_every_figure_and_segment_whole(width, tmp_path):
+    from rcac_companion.records.replay import replay
+    from rcac_companion.records.tables import print_replay
+
+    result = replay(flights_or_skip() / "fly" / "baseline.ulg.gz", tmp_path, plots=False)
+    out = render(print_replay, result, tmp_path, 0, width=width)
+    position = {a: "m" for a in ("x", "y", "z", "horizontal")} | {"yaw": "rad"}
+    numbers = stats_numbers(result, position)
+    for key in ("attitude", "rates"):
+        numbers += stats_numbers(result[key], result[key]["units"])
+    labels = ["x [cm]", "horizontal [cm]", "yaw [mrad]", "p [mrad/s]", "initial"]
+    for s in result["segments"]:
+        if not s["samples"]:
+            continue
+        numbers += [f"{s['start_s']:.1f}", f"{s['end_s']:.1f}", str(s["samples"])]
+        numbers += [f"{s['rms'][a] * 100:.2f}" for a in ("x", "y", "z", "horizontal")
+                    if s["rms"][a] is not None]
+        if s["rms"]["yaw"] is not None:
+            numbers.append(f"{s['rms']['yaw'] * 1e3:.2f}")
+        if s["kind"] == "mode":
+            labels.append(s["name"])
+        else:
+            numbers.append(str(len(s["changed"])))
+    assert_whole(out, width, numbers, labels)
+
+
+# --- learn, validate, params, tune, fly ----------------------------------------------------
 
 LEARN = {"gains": {"x": [1.633, 2.436, 0.1535], "y": [1.56, 2.625, 0.1736],
                    "z": [1.963, 2.814, -0.0402], "roll": [1.088, 0.1099, 0.5735],
@@ -343,6 +437,23 @@ def test_tune_prints_every_point_whole(width):
     assert_whole(out, width, numbers, list(TUNE["leaderboard"][0]["values"]))
 
 
+@pytest.mark.parametrize("width", WIDTHS)
+def test_fly_summary_prints_every_figure_whole(width, capsys, monkeypatch):
+    """The flight's table (flight/display.py), from the shared learned_sih flight's summary."""
+    import json
+
+    from rcac_companion.flight.display import print_flight_summary
+
+    summary = json.loads((flights_or_skip() / "fly" / "learned_sih.fly.json").read_text())
+    monkeypatch.setenv("COLUMNS", str(width))
+    print_flight_summary(summary)
+    out = capsys.readouterr().out
+    numbers = [f"{summary['stats'][k][a] * (1e3 if a == 'yaw' else 100):.2f}"
+               for k in ("rms", "max", "p95")
+               for a in ("x", "y", "z", "horizontal", "yaw")]
+    assert_whole(out, width, numbers, ["rms", "max", "p95"])
+
+
 # --- the real command, piped ---------------------------------------------------------------
 
 def run_piped(*args: str, tmp_path: Path, columns: int | None = None) -> str:
@@ -370,3 +481,23 @@ def test_validate_against_piped_prints_every_figure_whole(tmp_path):
         assert_whole(out, columns or 80, against_numbers(doc),
                      ["baseline_1", "learned_sih_1", "predicted"])
         assert continued(out) == (1 if columns else 0)
+
+
+@pytest.mark.parametrize("columns", (None, 60))
+def test_report_and_replay_piped_print_every_figure_whole(tmp_path, columns):
+    import json
+
+    fly = flights_or_skip() / "fly"
+    files = [str(fly / "learned_sih.mcap"), str(fly / "baseline.ulg.gz")]
+    width = columns or 80
+    doc = json.loads(run_piped("report", *files, "--no-plots", "--json", tmp_path=tmp_path))
+    out = run_piped("report", *files, "--no-plots", tmp_path=tmp_path, columns=columns)
+    assert_whole(out, width, report_numbers(doc), list(doc["flights"]))
+
+    result = json.loads(run_piped("replay", files[1], "--no-plots", "--json",
+                                  tmp_path=tmp_path))
+    out = run_piped("replay", files[1], "--no-plots", tmp_path=tmp_path, columns=columns)
+    sets = [s for s in result["segments"] if s["kind"] != "mode"]
+    assert_whole(out, width, [str(len(s["changed"])) for s in sets] +
+                 [f"{s['rms']['horizontal'] * 100:.2f}" for s in result["segments"]
+                  if s["samples"]], ["initial", "Offboard"])

@@ -2,14 +2,17 @@
 
 Position errors in cm, angles in mrad, rates in mrad/s; thrust and torque in their own unit
 (N and N m for our recordings, PX4's normalized [-1, 1] for ULog), as in
-rcac_companion/cli/tables.py.
+rcac_companion/cli/tables.py; each a :class:`~rcac_companion.fitted_tables.FittedTable`, split,
+never cut, when the console is narrow.
 """
 
 from __future__ import annotations
 
 from rich import box
 from rich.console import Console
-from rich.table import Table
+from rich.markup import escape
+
+from rcac_companion.fitted_tables import FittedTable
 
 POSITION = ("x", "y", "z", "horizontal")
 SCALE = {"m": (100.0, "cm"), "rad": (1e3, "mrad"), "rad/s": (1e3, "mrad/s")}
@@ -23,22 +26,23 @@ def _axis_unit(axis: str) -> str:
     return "m" if axis in POSITION else "rad"
 
 
-def _stats_table(title: str, stats: dict, units: dict[str, str]) -> Table:
-    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
-    for col in ("axis", "RMS", "max", "p95", "samples"):
-        table.add_column(col, justify="left" if col == "axis" else "right")
+def _stats_table(title: str, stats: dict, units: dict[str, str]) -> FittedTable:
+    table = FittedTable(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    table.add_column("axis", justify="left", key=True)
+    for col in ("RMS", "max", "p95", "samples"):
+        table.add_column(col)
     for axis in stats["rms"]:
         scale, unit = SCALE.get(units[axis], (1.0, units[axis]))
         fmt = ".2f" if units[axis] in SCALE else ".4g"
-        table.add_row(f"{axis} [{unit}]", *(_value(stats[k][axis], scale, fmt)
-                                            for k in ("rms", "max", "p95")),
+        table.add_row(escape(f"{axis} [{unit}]"), *(_value(stats[k][axis], scale, fmt)
+                                                    for k in ("rms", "max", "p95")),
                       str(stats.get("samples_per_axis", {}).get(axis, "")))
     return table
 
 
-def print_replay(result: dict, out_dir, n_plots: int) -> None:
+def print_replay(result: dict, out_dir, n_plots: int, console: Console | None = None) -> None:
     """The statistics of one replayed flight, its segments, and what is unavailable."""
-    console = Console()
+    console = console or Console()
     window = result["window"]
     scope = (f"window {window[0]:g}-{window[1]:g} s" if window
              else "airborne, finite setpoint")
@@ -54,17 +58,14 @@ def print_replay(result: dict, out_dir, n_plots: int) -> None:
         parts = [f"{k} {_value(v, 1.0, '.4g')} {act['units'][k]}" for k, v in act["rms"].items()]
         console.print("RMS " + ", ".join(parts))
     segments = [s for s in result["segments"] if s["samples"]]
-    if segments:
-        table = Table(title="per segment (RMS; position cm, yaw mrad)", box=box.SIMPLE_HEAD,
-                      padding=(0, 0, 0, 1))
-        for col in ("segment", "from [s]", "to [s]", "samples", "x", "y", "z", "xy", "yaw"):
-            table.add_column(col, justify="left" if col == "segment" else "right")
-        for s in segments:
-            changed = len(s.get("changed", {}))
-            name = s["name"] if s["kind"] == "mode" else f"{s['name']} ({changed} changed)"
-            table.add_row(name, f"{s['start_s']:.1f}", f"{s['end_s']:.1f}", str(s["samples"]),
-                          *(_value(s["rms"][a], 100.0) for a in POSITION),
-                          _value(s["rms"]["yaw"], 1e3))
+    modes = [s for s in segments if s["kind"] == "mode"]
+    if modes:
+        console.print(_segment_table("per flight mode (RMS; position cm, yaw mrad)", "mode",
+                                     modes))
+    sets = [s for s in segments if s["kind"] != "mode"]
+    if sets:
+        table = _segment_table("per parameter set (RMS; position cm, yaw mrad; changed: how "
+                               "many parameters it set)", "parameters", sets)
         console.print(table)
     for key, reason in result["unavailable"].items():
         console.print(f"[dim]unavailable {key}: {reason}[/dim]")
@@ -73,29 +74,57 @@ def print_replay(result: dict, out_dir, n_plots: int) -> None:
     console.print(f"replay.json and {n_plots} figures in {out_dir}")
 
 
-def print_report(doc: dict, out_dir, n_plots: int) -> None:
+def _segment_table(title: str, name: str, segments: list[dict]) -> FittedTable:
+    """Per-segment RMS; a parameter set's row names how many parameters it changed."""
+    table = FittedTable(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    table.add_column(name, justify="left", key=True)
+    sets = any(s["kind"] != "mode" for s in segments)
+    heads = (*(("changed",) if sets else ()), "from\ns", "to\ns", "samples",
+             "x\ncm", "y\ncm", "z\ncm", "xy\ncm", "yaw\nmrad")
+    for head in heads:
+        table.add_column(head)
+    for s in segments:
+        changed = (str(len(s.get("changed", {}))),) if sets else ()
+        table.add_row(escape(_segment_name(s)), *changed, f"{s['start_s']:.1f}",
+                      f"{s['end_s']:.1f}", str(s["samples"]),
+                      *(_value(s["rms"][a], 100.0) for a in POSITION),
+                      _value(s["rms"]["yaw"], 1e3))
+    return table
+
+
+def _segment_name(segment: dict) -> str:
+    """A mode's name, or a parameter set's without the word the table's title says:
+    "initial", "#1", ..."""
+    if segment["kind"] == "mode":
+        return segment["name"]
+    return segment["name"].removesuffix(" parameters").removeprefix("parameters ")
+
+
+def print_report(doc: dict, out_dir, n_plots: int, console: Console | None = None) -> None:
     """Flights side by side: RMS per axis and yaw; thrust and torque when a flight has them
     (in the flight's unit: N and N m for ours, normalized for PX4 setpoints)."""
-    console = Console()
+    console = console or Console()
     flights = doc["flights"]
     actuation = ("thrust", "tau_x", "tau_y", "tau_z")
     shown = [a for a in actuation if any(r["rms"].get(a) is not None for r in flights.values())]
     title = "RMS per flight (position cm, yaw mrad" + ("; thrust and torque in the flight's "
                                                       "unit)" if shown else ")")
-    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
-    table.add_column("flight", no_wrap=True)
-    for col in ("x", "y", "z", "horizontal", "yaw", *shown):
-        table.add_column({"horizontal": "xy", "thrust": "T"}.get(col, col), justify="right")
+    table = FittedTable(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    table.add_column("flight", justify="left", key=True)
+    for col in ("x", "y", "z", "horizontal", "yaw"):
+        head = {"horizontal": "xy"}.get(col, col) + ("\nmrad" if col == "yaw" else "\ncm")
+        table.add_column(head, group="error")
+    for col in shown:
+        table.add_column({"thrust": "T"}.get(col, col), group="actuation")
     if shown:
-        table.add_column("unit T / tau")
+        table.add_column("unit\nT / tau", justify="left", group="actuation")
     for label, row in flights.items():
         rms = row["rms"]
         cells = [_value(rms.get(a), 100.0) for a in POSITION] + [_value(rms.get("yaw"), 1e3)]
         cells += [_value(rms.get(a), 1.0, ".3g") for a in shown]
         if shown:
-            units = row["units"]
-            cells.append(f"{units.get('thrust', '—')} / {units.get('tau_x', '—')}")
-        table.add_row(label, *cells)
+            cells.append(_actuation_units(row["units"]))
+        table.add_row(escape(label), *cells)
     console.print(table)
     for label, row in flights.items():
         reasons: dict[str, list[str]] = {}
@@ -107,3 +136,11 @@ def print_report(doc: dict, out_dir, n_plots: int) -> None:
         if row.get("recovery_note"):
             console.print(f"{label}: {row['recovery_note']}")
     console.print(f"report.json and {n_plots} figures in {out_dir}")
+
+
+def _actuation_units(units: dict[str, str]) -> str:
+    """A flight's thrust and torque units, once when they are the same ("normalized")."""
+    thrust, torque = units.get("thrust"), units.get("tau_x")
+    if thrust is None and torque is None:
+        return "—"
+    return thrust if thrust == torque else f"{thrust or '—'} / {torque or '—'}"
