@@ -44,7 +44,7 @@ def test_learn_defaults_to_the_logs_folder_and_says_so(logs_tmp, capsys):
     text = capsys.readouterr().out
     assert (logs_tmp / "gains.toml").is_file()
     assert str(logs_tmp / "gains.toml") in text
-    assert "paper [k_p1, k_p2, k_i] (helix)" in text  # table beside the paper's
+    assert "paper (helix)" in text and "[k_p1, k_p2, k_i]" in text  # beside the paper's
     assert load_gains(logs_tmp / "gains.toml").provenance["mission"]["name"] == "helix"
 
 
