@@ -16,7 +16,8 @@ The stages, one subpackage each, in the order a user meets them:
 At the top only what every stage shares: :mod:`~rcac_companion.gains` (the 18-gain file),
 :mod:`~rcac_companion.missions`, :mod:`~rcac_companion.paths`, :mod:`~rcac_companion.errors`,
 :mod:`~rcac_companion.progress` and :mod:`~rcac_companion.fitted_tables` (terminal tables that
-never cut a number). The world the stages fly in (plant, vehicles, sensors, wind, the simulated MAVLink vehicle) is :mod:`sim`.
+never cut a number). The world the stages fly in (plant, vehicles, sensors, wind, the
+simulated MAVLink vehicle) is :mod:`sim`.
 """
 
 __version__ = "0.1.0"
