@@ -1,5 +1,6 @@
 """Predicting real flights: the sampled setpoint stream, the estimator-error model, the
-command delay, .npz ULog extracts, and `validate --against`."""
+command delay, .npz ULog extracts, and `validate --against` (the mission's start:
+tests/test_mission_start.py)."""
 
 from __future__ import annotations
 
@@ -149,6 +150,40 @@ def test_npz_extract_reads_like_its_ulog():
     assert np.isin(log.position[500:600, 2], full.position[:, 2]).all()
 
 
+# (hold start, mission start) [log s] of the real helix flights as the rule before the fit (the
+# longest still setpoint in Offboard) found them: the fit must keep them
+HELIX_STARTS = {
+    "flights/baseline_1.npz": (92.076, 111.264), "flights/baseline_2.npz": (52.696, 77.292),
+    "flights/degraded_1.npz": (74.72, 99.096), "flights/degraded_2.npz": (56.712, 81.3),
+    "flights/learned_sih_1.npz": (53.128, 77.72), "flights/learned_sih_2.npz": (53.124, 77.732),
+    "flights/learned_x500_1.npz": (56.712, 81.32), "flights/learned_x500_2.npz": (55.512, 80.1),
+    "fly/baseline.ulg.gz": (46.996, 49.98), "fly/learned_sih.ulg.gz": (44.996, 48.196),
+}
+
+
+@pytest.mark.slow
+def test_real_helix_flights_start_where_they_always_did():
+    """Every real PX4 SITL helix flight: the fitted start is the end of its hold, as before
+    (the least-squares start within 0.2 s of it, the log's clock at 0.98-1.0 of the
+    sender's, 1 cm RMS); the app's recordings give fly's own start and window."""
+    from rcac_companion.transfer.real_flights import find_mission_start
+
+    root = flights_or_skip().parent
+    for name, (hold, start) in HELIX_STARTS.items():
+        found = find_mission_start(read_flight_log(root / name))
+        assert found.mission.name == "helix" and found.method == "fitted", name
+        assert (found.hold_start_s, found.start_s) == pytest.approx((hold, start), abs=1e-9)
+        assert abs(found.fitted_start_s - start) < 0.2 and found.residual_m < 0.012, name
+        assert 0.975 <= found.clock_ratio <= 1.0, name
+    for path in sorted((root / "fly").glob("*.mcap")):
+        log = read_flight_log(path)
+        found = find_mission_start(log)
+        event = next(t for t, _, text in log.events if text.startswith("mission helix starts"))
+        assert found.method == "recorded" and found.start_s == event
+        assert found.window == log.scoring_window and found.residual_m < 0.003, path.name
+        assert found.start_s - found.hold_start_s == pytest.approx(3.0, abs=0.03)  # fly's hold
+
+
 def test_validate_against_real_flights(capsys, tmp_path):
     flights = flights_or_skip()
     files = [str(flights / f"{n}.npz") for n in ("baseline_1", "degraded_1")]
@@ -174,7 +209,8 @@ def test_validate_against_refuses_a_file_without_a_mission(tmp_path, capsys):
     shutil.copy(flights / "baseline_1.params.json", tmp_path / "still.params.json")
     assert main(["validate", "--against", str(tmp_path / "still.npz")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "the flight ends" in err[0] or "no hold" in err[0]
+    assert len(err) == 1 and "fit neither the helix mission" in err[0], err
+    assert "nor the waypoint mission (it holds still there, but got there by a step" in err[0]
     bad = tmp_path / "bad.ulg.gz"
     bad.write_bytes(gzip.compress(b"not a ulog"))
     assert main(["validate", "--against", str(bad)]) == 1

@@ -43,7 +43,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     val.add_argument("gains", nargs="?", type=Path, default=None,
                      help="gains file (default: logs/gains.toml, as written by learn)")
-    val.add_argument("--mission", default="helix", help="waypoint, helix (default) or a path")
+    val.add_argument("--mission", default=None,
+                     help="waypoint, helix (default) or a path; with --against: the mission "
+                     "the flights flew (default: an app recording's own; for a ULog the first "
+                     "of helix, waypoint that its setpoints fit)")
     val.add_argument("--vehicle", default="x500", metavar="NAME|PATH",
                      help="target vehicle: x500 (default), paper, sih-quadx or a vehicle "
                      ".toml file")
@@ -108,7 +111,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.against:
         return _validate_against(args)
     gains = load_gains(gains_path(args.gains))
-    mission = load_mission(args.mission)
+    mission = load_mission(args.mission or "helix")
     mapping = Mapping.parse(args.mapping)
     vehicle = vehicle_profile(args.vehicle)
     if vehicle.rotors is None:
@@ -200,6 +203,10 @@ def target_environment(args: argparse.Namespace, vehicle):
     return env, fly
 
 def _validate_against(args: argparse.Namespace) -> int:
+    """``validate --against``: each real flight's mission and start found (the app's
+    recordings carry them; a ULog's setpoints are fitted to ``--mission``, or to each
+    built-in mission in turn), then predicted in the target model."""
+    from rcac_companion.missions import load_mission
     from rcac_companion.progress import progress_bar
     from rcac_companion.transfer.real_flights import compare_flights
 
@@ -207,12 +214,13 @@ def _validate_against(args: argparse.Namespace) -> int:
     if vehicle.rotors is None:
         raise RcacError(f"vehicle {vehicle.name!r} has no rotor data for the target plant")
     env = environment_named(args.environment)
+    mission = load_mission(args.mission) if args.mission is not None else None
     for path in args.against:
         if not path.is_file():
             raise RcacError(f"--against {path}: no such file")
     with progress_bar(f"predicting {len(args.against)} real flight(s) on {vehicle.name}") as adv:
         doc = compare_flights(args.against, vehicle, env, args.seeds, progress=adv,
-                              estimator=args.estimator)
+                              estimator=args.estimator, mission=mission)
     doc["environment"] = args.environment
     if args.json:
         print(json.dumps(json_safe(doc), indent=2))
@@ -220,6 +228,8 @@ def _validate_against(args: argparse.Namespace) -> int:
         from rcac_companion.cli.tables import print_against
 
         print_against(doc)
+        for f in doc["flights"]:
+            print(f"{f['label']}: {f['start']['text']}")
     return 0
 
 
