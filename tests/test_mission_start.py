@@ -401,3 +401,50 @@ def test_validate_against_the_apps_own_flights(flown, name, capsys):
     assert flight["window_s"][1] - flight["window_s"][0] == pytest.approx(15.0, abs=0.01)
     assert flight["start"]["residual_m"] < FIT_TOLERANCE_M
     assert 0.5 < flight["ratio"]["horizontal"] < 2.0, flight["ratio"]
+
+
+NAV_STATES = {"offboard": 14, "hold": 4, "takeoff": 17, "land": 18}
+
+
+def recording_as_ulog(src: Path, dst: Path) -> None:
+    """The app's recording as PX4 would have logged it, without the mission, its start or
+    the window: the estimate, the setpoints (held onto the estimate's times), the modes,
+    in-air and the flown parameters."""
+    log = read_flight_log(src)
+    w = ULogWriter(TOPICS)
+    for ti, p, sp in zip(log.t, log.position, log.position_setpoint):
+        w.data("vehicle_local_position", _us(ti), {"x": p[0], "y": p[1], "z": p[2], "vx": 0.0,
+                                                   "vy": 0.0, "vz": 0.0, "heading": 0.0,
+                                                   "xy_valid": 1, "z_valid": 1})
+        if np.all(np.isfinite(sp)):
+            w.data("trajectory_setpoint", _us(ti), {"position": tuple(sp),
+                                                    "velocity": (math.nan,) * 3, "yaw": 0.0})
+    w.data("vehicle_land_detected", _us(0.0), {"landed": 1})
+    for a, b in log.airborne_intervals:
+        w.data("vehicle_land_detected", _us(max(a, 0.0)), {"landed": 0})
+        if math.isfinite(b):
+            w.data("vehicle_land_detected", _us(b), {"landed": 1})
+    for seg in log.modes:
+        w.data("vehicle_status", _us(max(seg.start_s, 0.0)),
+               {"nav_state": NAV_STATES.get(seg.name.lower(), 4), "arming_state": 2})
+    w.write(dst, dict(log.parameters))
+
+
+@pytest.mark.slow
+def test_the_apps_own_flights_as_ulogs_are_fitted_where_fly_started_them(flown, tmp_path):
+    """The same flights without what the recording carries: the helix starts where fly
+    started it (within a setpoint period), the waypoint at the arrival, fly's 3-s hold
+    before fly's own start (any start in that hold fits as well: said so)."""
+    for name in ("waypoint", "helix"):
+        src = Path(flown[name]["recording"])
+        recorded = find_mission_start(read_flight_log(src))
+        dst = tmp_path / f"{name}.ulg"
+        recording_as_ulog(src, dst)
+        fitted = find_mission_start(read_flight_log(dst))
+        assert fitted.mission.name == name and fitted.method == "fitted"
+        if name == "helix":
+            assert abs(fitted.start_s - recorded.start_s) < 0.05, (fitted, recorded)
+            assert fitted.hold_start_s == pytest.approx(recorded.hold_start_s, abs=0.05)
+        else:
+            assert recorded.start_s - fitted.start_s == pytest.approx(3.0, abs=0.1)
+            assert fitted.ambiguous_s >= 2.9 and fitted.step_error_m < 0.5

@@ -63,6 +63,7 @@ MID_STEP_S = 0.05  # ... this far apart [s]
 FINE_STEP_S = 0.01  # third pass: starts this far apart around the second's best [s]
 CLOCK_RATIOS = np.round(np.arange(0.95, 1.05 + 1e-9, 0.0025), 6)  # log s per mission s tried
 STEP_TOLERANCE_M = 0.5  # a waypoint's step flown this close to the mission's (take-off error) [m]
+FIT_COVER = 0.9  # a fitted span needs a setpoint at this share of its samples
 TIE_M = 1e-5  # fits this close to the best are equally good [m]
 SNAP_S = 0.5  # the fitted start moves to the setpoints' own edge within this [s]
 SEARCH_ORDER = ("helix", "waypoint")  # tried in turn when neither log nor user names one
@@ -182,9 +183,9 @@ class MissionStart:
         span_s: mission time the residual is taken over [s].
         window: the scored window the recording carries (log s), else None.
         step_error_m: a fitted reference that holds still from its start (a waypoint): how
-            far the setpoint's own step to it (from the last hold before, or from the start
-            of Offboard) is from the mission's step r(0) - r(0-) [m]; a hover that never
-            stepped there is no waypoint flight. None otherwise.
+            far the setpoint's own step to it (from the last hold before it, in any mode, or
+            from the log's first setpoint) is from the mission's step r(0) - r(0-) [m]; a
+            hover that never stepped there is no waypoint flight. None otherwise.
     """
 
     mission: Mission
@@ -236,8 +237,8 @@ class MissionStart:
             text = (f"{self.mission.name}, start fitted at {self.start_s:.2f} s (setpoints "
                     f"{self.residual_m:.3f} m RMS off the mission over {self.span_s:.0f} s, "
                     f"clock x{self.clock_ratio:.4g}")
-            if self.fitted_start_s is not None and self.fitted_start_s != self.start_s:
-                text += (f"; least squares {self.fitted_start_s:.2f} s, moved to the "
+            if self.fitted_start_s is not None and abs(self.fitted_start_s - self.start_s) >= 0.005:
+                text += (f"; least squares {self.fitted_start_s:.3f} s, moved to the "
                          "setpoints' own edge")
             if self.step_error_m is not None:
                 text += f"; stepped there {self.step_error_m:.2f} m off the mission's step"
@@ -281,7 +282,11 @@ def find_mission_start(log: FlightLog, mission: Mission | None = None, settle_s:
 
     tried = []
     for name in SEARCH_ORDER:
-        fit = _fit_start(log, load_mission(name), span)
+        try:
+            fit = _fit_start(log, load_mission(name), span)
+        except RcacError as exc:  # e.g. too short for one mission's span: try the next
+            tried.append(f"the {name} mission ({str(exc).split(': ', 1)[-1]})")
+            continue
         if fit.fits:
             return fit
         tried.append(f"the {name} mission ({fit.misfit()})")
@@ -385,17 +390,22 @@ def _hold_start(runs: list[tuple[float, float]], start: float) -> float:
 def _fit_residuals(t: np.ndarray, sp: np.ndarray, taus: np.ndarray, ratio: float,
                    s: np.ndarray, ref: np.ndarray, end: float) -> tuple[np.ndarray, np.ndarray]:
     """RMS residual (n,) [m] and offset (n, 3) [m] of the held setpoint ``sp`` (on ``t``) at
-    log times ``tau + ratio * s`` against ``ref`` (m, 3) plus the best offset; inf where the
-    span leaves [t[0], end] or meets a missing setpoint."""
+    log times ``tau + ratio * s`` against ``ref`` (m, 3) plus the best offset, over the
+    samples that have a setpoint; inf where the span leaves [t[0], end] or has a setpoint at
+    fewer than :data:`FIT_COVER` of its samples (a stream with gaps still fits)."""
     res = np.full(taus.size, np.inf)
     off = np.full((taus.size, 3), np.nan)
     for k in range(0, taus.size, 128):  # blocks of (128, m, 3): a few MB
         q = taus[k:k + 128, None] + ratio * s[None, :]
         idx = np.searchsorted(t, q, side="right") - 1
         x = sp[np.clip(idx, 0, None)] - ref[None]
-        ok = ~((idx < 0) | (q > end + 1e-6)).any(axis=1) & np.isfinite(x).all(axis=(1, 2))
-        o = x.mean(axis=1)
-        r = np.sqrt(np.mean(np.sum((x - o[:, None]) ** 2, axis=2), axis=1))
+        have = np.isfinite(x).all(axis=2)
+        count = have.sum(axis=1)
+        x = np.where(have[..., None], x, 0.0)
+        o = x.sum(axis=1) / np.maximum(count, 1)[:, None]
+        sq = np.where(have, np.sum((x - o[:, None]) ** 2, axis=2), 0.0)
+        r = np.sqrt(sq.sum(axis=1) / np.maximum(count, 1))
+        ok = ~((idx < 0) | (q > end + 1e-6)).any(axis=1) & (count >= FIT_COVER * s.size)
         res[k:k + 128] = np.where(ok, r, np.inf)
         off[k:k + 128] = o
     return res, off
@@ -438,9 +448,13 @@ def _fit_over(log: FlightLog, mission: Mission, spans: list[tuple[float, float]]
     t, sp = log.t, log.position_setpoint
     s = np.arange(0.0, span + 1e-9, FIT_STEP_S)
     ref = mission.reference(s)[0]
+    # a reference that holds still over the span has no clock to fit: the log's is taken
+    still_ref = bool(np.ptp(ref, axis=0).max() < MOVING_M)
+    coarse_ratios, clock_ratios = ((1.0,), np.array([1.0])) if still_ref else (COARSE_RATIOS,
+                                                                                 CLOCK_RATIOS)
     coarse = []  # (taus, ratios, residuals, Offboard stretch) per stretch and ratio
     for a, b in spans:
-        for ratio in COARSE_RATIOS:
+        for ratio in coarse_ratios:
             if b - a >= ratio * span:
                 taus = np.arange(a, b - ratio * span + 1e-6, COARSE_STEP_S)
                 res, _ = _fit_residuals(t, sp, taus, float(ratio), s, ref, b)
@@ -459,7 +473,7 @@ def _fit_over(log: FlightLog, mission: Mission, spans: list[tuple[float, float]]
     # fine: the clock ratio and the start to MID_STEP_S within FINE_HALF_S of the coarse
     # best, then the start to FINE_STEP_S beside the best ratio and its neighbours
     rows = []
-    grids = [(CLOCK_RATIOS, taus[i], FINE_HALF_S, MID_STEP_S)]
+    grids = [(clock_ratios, taus[i], FINE_HALF_S, MID_STEP_S)]
     for ratios, centre, half, step in grids:
         for ratio in ratios:
             lo, hi = max(a, centre - half), min(b - ratio * span + 1e-6, centre + half)
@@ -470,7 +484,7 @@ def _fit_over(log: FlightLog, mission: Mission, spans: list[tuple[float, float]]
         if len(grids) == 1:
             f_taus, f_ratio, f_res, _ = (np.concatenate([r[n] for r in rows]) for n in range(4))
             m = _best(f_res, f_taus, f_ratio)
-            near = CLOCK_RATIOS[np.abs(CLOCK_RATIOS - f_ratio[m]) < 0.003]
+            near = clock_ratios[np.abs(clock_ratios - f_ratio[m]) < 0.003]
             grids.append((near, float(f_taus[m]), MID_STEP_S, FINE_STEP_S))
     f_taus, f_ratio, f_res, f_off = (np.concatenate([r[n] for r in rows]) for n in range(4))
     m = _best(f_res, f_taus, f_ratio)
@@ -482,8 +496,10 @@ def _fit_over(log: FlightLog, mission: Mission, spans: list[tuple[float, float]]
     start = min(near, key=lambda e: abs(e - fitted)) if near else fitted
     step_error = None
     if not moves:  # held still from its start: it must have got there by the mission's step
-        left = [t1 for _, t1 in runs if t1 < start - 1e-9]  # the last hold before, or Offboard
-        came_from = _setpoint_at(log, left[-1] if left else a)
+        # from the last hold before it (in any mode: PX4's Hold after the take-off publishes
+        # its setpoint too), or the log's first setpoint
+        left = [t1 for _, t1 in _still_runs(log, float(t[0]), start) if t1 < start - 1e-9]
+        came_from = _setpoint_at(log, left[-1] if left else float(t[0]))
         step = mission.reference(0.0)[0][0] - mission.reference(-FIT_STEP_S)[0][0]
         step_error = float(np.linalg.norm(_setpoint_at(log, start) - came_from - step))
     return MissionStart(mission=mission, start_s=start, hold_start_s=_hold_start(runs, start),
