@@ -83,9 +83,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      help="folder for figures and comparison.json (default: logs/validate-MISSION)")
     val.add_argument("--no-plots", action="store_true", help="skip the figures")
     val.add_argument("--against", nargs="+", type=Path, default=None, metavar="FILE",
-                     help="predict real flights instead: PX4 ULogs (.ulg, .ulg.gz) or .npz "
-                     "extracts, each flown in the target with its own setpoints, start and "
-                     "parameters; real vs predicted RMS per flight (no gains file needed)")
+                     help="predict real flights instead: the app's recordings (.mcap), PX4 "
+                     "ULogs (.ulg, .ulg.gz) or .npz extracts, each flown in the target with its "
+                     "own setpoints, start and parameters; real vs predicted RMS per flight (no "
+                     "gains file needed; how the start is found: docs/prediction.md)")
     val.add_argument("--estimator", choices=("drawn", "recorded"), default="drawn",
                      help="with --against: the environment's estimator error drawn per seed "
                      "(default), or each flight's own (estimate minus the simulator's truth, "
