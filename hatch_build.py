@@ -42,18 +42,20 @@ def build_kernels(groups=KERNEL_GROUPS, workers: int | None = None, say=print) -
     env.pop("RCAC_COMPANION_JIT", None)
 
     def one(group: tuple[str, ...]) -> list[Path]:
-        t0 = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "sim.aot", "--build", *group], cwd=ROOT,
-                              env=env, capture_output=True, text=True)
-        built = [m for m in group if f"{m}: " in done.stdout]
+        done = subprocess.run([sys.executable, "-m", "sim.aot", "--build", "--if-stale", *group],
+                              cwd=ROOT, env=env, capture_output=True, text=True)
+        # sim.aot prints "MODULE: FILE in N s" or "MODULE: FILE is current" per module built
+        reports = dict(line.split(": ", 1) for line in done.stdout.splitlines() if ": " in line)
+        built = [m for m in group if m in reports]
         for module in group:
-            if module not in built:
+            if module not in reports:
                 last = (done.stderr.strip().splitlines() or ["no output"])[-1]
                 say(f"rcac-companion: {module}: not precompiled ({last}); it compiles on "
                     "first use")
-        if built:
-            say(f"rcac-companion: {', '.join(built)} precompiled in "
-                f"{time.perf_counter() - t0:.0f} s")
+            elif reports[module].endswith("is current"):
+                say(f"rcac-companion: {module}: current, not compiled again")
+            else:
+                say(f"rcac-companion: {module}: precompiled, {reports[module].split(' in ')[-1]}")
         return [_extension(m) for m in built]
 
     with ThreadPoolExecutor(max_workers=workers or min(len(groups), os.cpu_count() or 1)) as ex:

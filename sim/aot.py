@@ -283,6 +283,22 @@ def source_closure(root: Path = ROOT) -> dict[str, str]:
     return dict(sorted(out.items()))
 
 
+def current_build(module: str) -> Path | None:
+    """``module``'s extension if it was built from the sources as they are now, by the numba
+    importable here (so building again would give the same); else None."""
+    try:
+        path = _manifest_path(module)
+        manifest = json.loads(path.read_text())
+        from numba import __version__ as numba_version
+    except (FileNotFoundError, ImportError, ValueError):
+        return None
+    extension = path.with_name(manifest.get("extension", "?"))
+    if stale_reason(manifest) or manifest.get("numba") != numba_version or \
+            not extension.is_file():
+        return None
+    return extension
+
+
 def build(module: str, cpu: str = "", verbose: bool = False) -> Path:
     """Compile ``module``'s kernels into its extension beside it; returns the extension's
     path. Run it in a fresh process (``python -m sim.aot --build MODULE...``): the manifest
@@ -338,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sim.aot", description=__doc__.split("\n\n")[0])
     ap.add_argument("modules", nargs="*", help="modules to report (default: those built here)")
     ap.add_argument("--build", action="store_true", help="compile the modules' kernels")
+    ap.add_argument("--if-stale", action="store_true",
+                    help="with --build: skip a module whose extension is current")
     ap.add_argument("--cpu", default="", help="LLVM CPU name (default: generic)")
     ap.add_argument("--require", action="store_true",
                     help="exit 1 unless every module reported runs precompiled")
@@ -345,6 +363,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.build:
         for module in args.modules:
             t0 = time.perf_counter()
+            path = current_build(module) if args.if_stale else None
+            if path is not None:
+                print(f"{module}: {path.name} is current", flush=True)
+                continue
             path = build(module, args.cpu)
             print(f"{module}: {path.name} in {time.perf_counter() - t0:.1f} s", flush=True)
         return 0

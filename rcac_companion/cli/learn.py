@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -47,6 +48,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     learn.set_defaults(func=cmd_learn)
 
 
+def _kernels_note(integrator: str) -> str:
+    """``precompiled`` or ``just in time``; says on stderr when numba must compile the loop
+    first (not precompiled at install and not in numba's cache: 10-20 s, once)."""
+    from rcac_companion.learning import learn
+    from sim import aot
+
+    status = aot.status("rcac_companion.learning.learn")
+    if status.precompiled:
+        return "precompiled"
+    integrate = learn.rk4_integrate if integrator == "rk4" else learn.dopri5_integrate
+    if aot.jit_cache_warm(integrate) is False:
+        print(f"compiling the learning loop, first run only (numba, cached afterwards; not "
+              f"precompiled: {status.reason}) ...", file=sys.stderr, flush=True)
+    return "just in time"
+
+
 def cmd_learn(args: argparse.Namespace) -> int:
     from rcac_companion.gains import save_gains
     from rcac_companion.learning.hyperparameters import load_hyperparameters
@@ -82,6 +99,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     check_writable_folder(out.parent)  # fail before the work, not after it
     if plot_dir is not None:
         check_writable_folder(plot_dir)
+    kernels = _kernels_note(args.integrator)
     started = time.perf_counter()
     with progress_bar(f"learning {mission.name}, {duration:g} s", enabled=True) as advance:
         run, gains = learn_gains(mission, hp, vehicle, duration, args.step, progress=advance,
@@ -107,6 +125,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         "gains_file": str(out),
         "plots": [str(p) for p in plots],
         "compute_s": compute_s,
+        "kernels": kernels,
     }
     if args.json:
         print(json.dumps(summary, indent=2))
