@@ -12,11 +12,19 @@ from sim.mavlink_vehicle import SimulatedVehicle, SimVehicleConfig  # noqa: E402
 from sim.vehicles import X500  # noqa: E402
 
 
+def first_test_instance() -> int:
+    """The first simulated-vehicle instance of this test process: 20 + 10 per pytest-xdist
+    worker (gw0, gw1, ...), so that parallel workers never race for the same ports."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    return 20 + 10 * int(worker[2:] or 0)
+
+
 @contextlib.contextmanager
 def running_vehicle(parameters=None, **config):
     """A :class:`SimulatedVehicle` running on a thread; yields it (``.config.ports``).
     ``parameters``: PX4 parameters set on it before it starts (name -> value)."""
-    config.setdefault("instance", free_instance(first=20))
+    first = first_test_instance()
+    config.setdefault("instance", free_instance(first=first, last=first + 9))
     config.setdefault("vehicle", X500)
     vehicle = SimulatedVehicle(SimVehicleConfig(**config))
     for name, value in (parameters or {}).items():

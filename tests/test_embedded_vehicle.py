@@ -63,3 +63,23 @@ def test_a_cold_just_in_time_compile_outlasting_the_connect_timeout_still_flies(
     out = done.stdout + done.stderr
     assert "compiling the simulated vehicle's physics, first run only" in out
     assert re.search(r"answered after [0-9.]+ s", out) and "connected on" in out
+
+
+def test_ports_taken_between_the_choice_and_the_bind_move_it_to_the_next_instance():
+    # two `fly` started at once can both find instance N free; the second child's bind fails
+    import socket
+
+    from rcac_companion.flight.embedded_vehicle import GCS_LOCAL, free_instance
+
+    n = free_instance(first=70)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", GCS_LOCAL + n))
+    try:
+        vehicle = EmbeddedVehicle(["--boot-time", "0"], 1.0, instance=n)
+        try:
+            vehicle.start()
+            assert vehicle.instance > n and vehicle.proc.poll() is None
+        finally:
+            vehicle.stop()
+    finally:
+        taken.close()

@@ -24,9 +24,14 @@ from rcac_companion.errors import RcacError
 from rcac_companion.progress import waiting
 
 API_REMOTE, API_LOCAL, GCS_REMOTE, GCS_LOCAL = 14540, 14580, 14550, 18570
+PORT_RETRIES = 3
 READY_TIMEOUT_S = 900.0
 """Longest wait for ``ready`` [s]: a just-in-time compile of the physics takes 10-30 s here
 and machines differ by up to 5x; the wait is shown, so a long bound costs nothing."""
+
+
+class _PortTaken(Exception):
+    """The child could not bind its ports: another process took them first."""
 
 
 def _udp_free(port: int) -> bool:
@@ -40,7 +45,7 @@ def _udp_free(port: int) -> bool:
         s.close()
 
 
-def free_instance(first: int = 0, last: int = 60) -> int:
+def free_instance(first: int = 0, last: int = 100) -> int:
     """The first instance number whose four ports are free on loopback."""
     for n in range(first, last + 1):
         if all(_udp_free(p + n) for p in (API_REMOTE, API_LOCAL, GCS_REMOTE, GCS_LOCAL)):
@@ -74,7 +79,22 @@ class EmbeddedVehicle:
 
     def start(self, say: Callable[[str], None] | None = None) -> EmbeddedVehicle:
         """Start the child and wait until it answers (blocking). ``say`` hears when its
-        physics must be compiled first, and how long that took."""
+        physics must be compiled first, and how long that took. An instance whose ports
+        another process took between the choice and the child's bind (two ``fly`` started at
+        once) is given up for the next free one, up to :data:`PORT_RETRIES` times."""
+        for attempt in range(PORT_RETRIES + 1):
+            try:
+                return self._start_once(say)
+            except _PortTaken:
+                if attempt == PORT_RETRIES:
+                    raise RcacError(f"the simulated vehicle found its ports taken "
+                                    f"{PORT_RETRIES + 1} times (instances up to "
+                                    f"{self.instance})") from None
+                self.instance = free_instance(first=self.instance + 1)
+                self._log = tempfile.TemporaryFile(mode="w+")
+        raise AssertionError("unreachable")
+
+    def _start_once(self, say: Callable[[str], None] | None) -> EmbeddedVehicle:
         say = say or (lambda line: None)
         cmd = [sys.executable, "-m", "rcac_companion.cli", "sim-vehicle", "--instance",
                str(self.instance), "--speed-factor", repr(self.speed_factor), *self.args]
@@ -107,6 +127,8 @@ class EmbeddedVehicle:
         code = self.proc.poll()
         cause = self.last_error()
         self.stop()
+        if code is not None and "Address already in use" in cause:
+            raise _PortTaken(cause)
         if code is None:
             raise RcacError(f"the simulated vehicle did not answer within {READY_TIMEOUT_S:g} "
                             "s" + (f": {cause}" if cause else ""))
