@@ -354,9 +354,13 @@ def px4_update(tick, pos_every, att_every, dt, meas, ref, prm, mixer, mem, u):
         mem: controller memory (S_SIZE floats, zeros at start).
     """
     if mem[S_PRIMED] == 0.0:
-        mem[S_VEL_PREV:S_VEL_PREV + 3] = meas[3:6]
-        mem[S_RATE_PREV:S_RATE_PREV + 3] = meas[10:13]
-        mem[S_Q_SP:S_Q_SP + 4] = meas[6:10]
+        # element by element: a slice assignment compiles numba's shape-error formatting
+        # (about 4 s of every compile of this function)
+        for i in range(3):
+            mem[S_VEL_PREV + i] = meas[3 + i]
+            mem[S_RATE_PREV + i] = meas[10 + i]
+        for i in range(4):
+            mem[S_Q_SP + i] = meas[6 + i]
         mem[S_THRUST] = prm[K_HOVER]
         mem[S_PRIMED] = 1.0
     # angular acceleration for the D term: difference of the gyro, first-order low-pass

@@ -74,7 +74,8 @@ def _advance(x, steps, h, rate_every, pos_every, att_every, delay, plant, rotor_
     n_rot = rotor_dir.size
     for s in range(steps):
         k = counters[C_STEP]
-        line[k % (delay + 1)] = x[:13]
+        for i in range(13):  # element by element: a row assignment compiles numba's
+            line[k % (delay + 1), i] = x[i]  # shape-error formatting
         if k % rate_every == 0:
             d = line[(k - delay) % (delay + 1)] if k >= delay else line[0]
             nz = noise[counters[C_NOISE]]

@@ -180,7 +180,8 @@ def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, pl
     work = np.empty((5, x.size))
     line = np.empty((delay + 1, 13))
     for j in range(delay + 1):
-        line[j] = x[:13]
+        for i in range(13):  # element by element: see sim.vehicle_model._advance
+            line[j, i] = x[i]
     mem_px4 = np.zeros(S_SIZE)
     mem_ppi = np.zeros(M_SIZE)
     gyro_state = np.zeros((3, 2))  # at rest: the vehicle starts hovering, rates zero
@@ -189,10 +190,12 @@ def _target_loop(kind, x, nsteps, h, rate_every, pos_every, att_every, delay, pl
     meas = np.empty(13)
     ref = np.empty(7)
     dt_rate = h * rate_every
-    tick, row = 0, 0
+    tick, row = np.int64(0), 0  # typed int64 from the start: one px4/ppi_update compile, not
+    # a second for the literal 0 that type inference meets first
     for k in range(nsteps):
         t = k * h
-        line[k % (delay + 1)] = x[:13]
+        for i in range(13):
+            line[k % (delay + 1), i] = x[i]
         rn, re, rd, vn, ve, vd = reference(traj_kind, traj, t)
         if k % rate_every == 0:
             if command_delay > 0.0:  # the setpoint reaches the controller this much later
