@@ -649,7 +649,8 @@ def _copy_tree(src: Path, dst: Path, rev: str | None, overlay: list[str]) -> Non
             tar.extractall(dst, filter="data")
     else:
         ignore = shutil.ignore_patterns(".git", "__pycache__", ".pytest_cache", ".hypothesis",
-                                        ".ruff_cache", "*.egg-info", "logs", "*.nbi", "*.nbc")
+                                        ".ruff_cache", "*.egg-info", "logs", "*.nbi", "*.nbc",
+                                        "_*_aot.*")
         shutil.copytree(src, dst, ignore=ignore)
     for pattern in overlay:
         for f in src.glob(pattern):
@@ -663,6 +664,7 @@ def _pytest(tree: Path, files: list[str], timeout_s: float) -> tuple[str, str, f
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST")}
     env["PYTHONPATH"] = str(tree)
     env["RCAC_COMPANION_LOGS"] = str(tree / "logs")
+    env["RCAC_COMPANION_JIT"] = "1"  # the mutated kernels, never precompiled ones (sim/aot.py)
     shutil.rmtree(tree / ".hypothesis", ignore_errors=True)
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-rfE", "-p", "no:cacheprovider",
            "-m", "not slow", *[f"tests/{f}" for f in files]]
