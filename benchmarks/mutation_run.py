@@ -92,6 +92,7 @@ SUBSETS = {
                      "test_pinned_loop_margins.py"],
     "px4_data": ["test_sim_vehicle.py", "test_vehicle_files.py", "test_px4_mapping.py",
                  "test_px4_autopilot.py", "test_target_plant.py", "test_pinned_defaults.py"],
+    "aot": ["test_aot.py", "test_startup.py"],
 }
 MODULE_OF = {
     "rcac_companion/learning/rcac.py": "rcac",
@@ -102,6 +103,7 @@ MODULE_OF = {
     "rcac_companion/records/metrics.py": "metrics",
     "rcac_companion/transfer/loop_margins.py": "loop_margins",
     "sim/px4_parameters.py": "px4_data", "sim/vehicle_profiles/x500.toml": "px4_data",
+    "sim/aot.py": "aot",
 }
 # where the modules were before the layout by stage (issue 11), for --rev of older trees
 BEFORE_LAYOUT = {
@@ -137,6 +139,7 @@ MP, AP = "rcac_companion/transfer/px4_mapping.py", "sim/px4_autopilot.py"
 TP, MT = "sim/target_plant.py", "rcac_companion/records/metrics.py"
 LM, PP, X5 = "rcac_companion/transfer/loop_margins.py", "sim/px4_parameters.py", \
     "sim/vehicle_profiles/x500.toml"
+AO = "sim/aot.py"
 
 # 20 of the 38 control defaults x 1.3 (issue 10's example set first)
 _SCALED = ("MPC_Z_P", "MC_PITCH_P", "MC_PITCHRATE_P", "MPC_THR_HOVER", "MC_YAWRATE_P",
@@ -626,6 +629,19 @@ MUTANTS: list[Mutant] = [
        ("moment_ratio_m = 0.016", "moment_ratio_m = 0.06")),
     _m("px4_data-09", X5, "x500 idle speed 150 -> 100 rad/s",
        ("speed_min_rad_s = 150.0", "speed_min_rad_s = 100.0")),
+    # ------------------------------------------------------------------ aot.py (issue 16)
+    _m("aot-01", AO, "an edited source does not make the extension stale",
+       ("    if not changed:\n        return \"\"", "    if True:\n        return \"\"")),
+    _m("aot-02", AO, "another manifest format is accepted",
+       ("    if manifest.get(\"version\") != MANIFEST_VERSION:", "    if False:")),
+    _m("aot-03", AO, "RCAC_COMPANION_JIT is ignored",
+       ("    if os.environ.get(FORCE_JIT_ENV, \"\") not in (\"\", \"0\"):", "    if False:")),
+    _m("aot-04", AO, "a call that does not fit the signature is not counted",
+       ("            self.fallbacks += 1", "            pass")),
+    _m("aot-05", AO, "the lazy njit loses its options (inline='always' and cache)",
+       ("        self.targetoptions = dict(options)", "        self.targetoptions = {}")),
+    _m("aot-06", AO, "the closure takes every imported file, not only the project's",
+       ("path.relative_to(root).parts[0] in PACKAGES:", "True:")),
 ]
 
 

@@ -48,6 +48,13 @@ def test_learn_defaults_to_the_logs_folder_and_says_so(logs_tmp, capsys):
     assert load_gains(logs_tmp / "gains.toml").provenance["mission"]["name"] == "helix"
 
 
+def test_a_long_gains_path_is_printed_whole_on_one_line(tmp_path, capsys):
+    out = tmp_path.joinpath(*["a-folder-with-a-long-name"] * 4) / "gains.toml"
+    assert len(str(out)) > 100
+    assert main(["learn", "--duration", "2", "--no-plots", "--out", str(out)]) == 0
+    assert any(line.endswith(str(out)) for line in capsys.readouterr().out.splitlines())
+
+
 def test_paper_preset_by_name(tmp_path, capsys):
     out = tmp_path / "g.toml"
     assert main(["learn", "--hyperparameters", "paper", "--out", str(out), "--no-plots",

@@ -40,9 +40,12 @@ def print_learning_summary(summary: dict, mission_name: str,
         f"RMS error over the last {window}: x {rms['x'] * 100:.2f} cm, y {rms['y'] * 100:.2f} cm, "
         f"z {rms['z'] * 100:.2f} cm, yaw {rms['yaw']:.2g} rad"
     )
-    console.print(f"compute {summary['compute_s']:.2f} s; gains written to {summary['gains_file']}")
+    # soft_wrap: a path is never broken over lines (it is copied from here)
+    console.print(f"compute {summary['compute_s']:.2f} s; gains written to {summary['gains_file']}",
+                  soft_wrap=True)
     if summary["plots"]:
-        console.print(f"{len(summary['plots'])} figures in {summary['plots'][0].rsplit('/', 1)[0]}")
+        console.print(f"{len(summary['plots'])} figures in {summary['plots'][0].rsplit('/', 1)[0]}",
+                      soft_wrap=True)
 
 
 def print_validation(cmp, out_dir, n_plots: int, console: Console | None = None) -> None:
@@ -90,7 +93,7 @@ def print_validation(cmp, out_dir, n_plots: int, console: Console | None = None)
         console.print(f"learned_px4 ({cmp.mapping.mapping.value} mapping):")
         for line in report:
             console.print(f"  {line}")
-    console.print(f"comparison.json and {n_plots} figures in {out_dir}")
+    console.print(f"comparison.json and {n_plots} figures in {out_dir}", soft_wrap=True)
 
 
 def print_params(mapped, params_file, json_file, console: Console | None = None) -> None:

@@ -226,11 +226,14 @@ def _validate_against(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(json_safe(doc), indent=2))
     else:
+        from rich.console import Console
+
         from rcac_companion.cli.tables import print_against
 
         print_against(doc)
+        console = Console()  # prose wraps at the console's width, as the tables fit it
         for f in doc["flights"]:
-            print(f"{f['label']}: {f['start']['text']}")
+            console.print(f"{f['label']}: {f['start']['text']}", markup=False, highlight=False)
     return 0
 
 
