@@ -94,6 +94,12 @@ def reference(kind, params, t):
     )
 
 
+reference_python = reference.py_func
+""":func:`reference` run as plain Python, for callers outside the compiled loops (the flight
+app at its setpoint rate, log fits): numba is never imported there (on a companion computer
+its import and start cost seconds), and the numbers are the same (tests/test_missions.py)."""
+
+
 @dataclass(frozen=True)
 class Mission:
     """A validated mission.
@@ -121,7 +127,8 @@ class Mission:
     def reference(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         """Position [m] and velocity [m/s] references (local NED), each of shape (len(t), 3)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        out = np.array([reference(int(self.kind), self.params, float(ti)) for ti in t])
+        kind = int(self.kind)
+        out = np.array([reference_python(kind, self.params, float(ti)) for ti in t])
         return out[:, :3], out[:, 3:]
 
     def as_dict(self) -> dict:

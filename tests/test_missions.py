@@ -88,3 +88,36 @@ def test_mission_yaw_is_kept(tmp_path):
                                      "radius_m=2\nomega_rad_s=0.2\nclimb_m_s=0"))
     assert m.yaw_rad == pytest.approx(math.pi / 2)
     assert m.reference([0.0])[0][0].tolist() == [2.0, 0.0, 0.0]
+
+
+def test_the_python_reference_is_the_compiled_one_bit_for_bit():
+    from rcac_companion.missions import reference, reference_python
+
+    rng = np.random.default_rng(5)
+    samples = np.concatenate([[3.0], [0.0, 1, 2, 3, 0.1, 0.2, 0.3],
+                              [2.5, 4, 5, 6, 0.4, 0.5, 0.6], [7.0, -1, -2, -3, 0, 0, 0]])
+    cases = [(int(TrajectoryKind.HELIX), load_mission("helix").params),
+             (int(TrajectoryKind.WAYPOINTS), load_mission("waypoint").params),
+             (int(TrajectoryKind.SAMPLES), samples)]
+    for kind, params in cases:
+        for t in np.concatenate([rng.uniform(-1.0, 120.0, 50), [0.0, 2.5, 7.0]]):
+            assert reference(kind, params, float(t)) == reference_python(kind, params, float(t))
+
+
+def test_the_flight_app_never_imports_numba():
+    # fly computes its setpoints and the geofence check with reference_python
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys\n"
+            "from rcac_companion.flight.offboard_flight import FlightPlan\n"
+            "from rcac_companion.missions import load_mission\n"
+            "plan = FlightPlan(load_mission('helix'))\n"
+            "plan.check_geofence()\n"
+            "print(plan.reference(12.5)[0].tolist(), 'numba' in sys.modules)\n")
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
+                          text=True, timeout=120, env={"PYTHONPATH": str(root), "PATH": ""})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[-1] == "False"

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcac_companion.errors import RcacError
-from rcac_companion.missions import Mission, reference
+from rcac_companion.missions import Mission, reference_python
 
 MIN_LINK_TIMEOUT_WALL_S = 0.5  # a faster-than-real-time simulator still gets this much
 
@@ -125,7 +125,7 @@ class FlightPlan:
     def reference(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Mission reference at mission time ``t_s``: position and velocity, NED from the
         mission origin [m, m/s]."""
-        r = reference(int(self.mission.kind), self.mission.params, float(t_s))
+        r = reference_python(int(self.mission.kind), self.mission.params, float(t_s))
         return np.array(r[:3]), np.array(r[3:])
 
     def check_geofence(self) -> None:

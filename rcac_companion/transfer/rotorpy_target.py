@@ -28,7 +28,7 @@ import numpy as np
 
 from rcac_companion.errors import RcacError
 from rcac_companion.learning.controller import M_SIZE, ppi_update
-from rcac_companion.missions import reference
+from rcac_companion.missions import reference_python
 from rcac_companion.transfer.target import (
     ControllerKind,
     TargetController,
@@ -160,7 +160,7 @@ def fly_rotorpy(scenario: TargetScenario, controller: TargetController, seed: in
         meas[6:10] = perturb_quaternion(*d[6:10], *nz[N_ATT:N_ATT + 3])
         for i in range(3):
             meas[10 + i] = biquad(gyro_coef, gyro_state, i, d[10 + i] + nz[N_GYRO + i])
-        rn, re, rd, vn, ve, vd = reference(int(mission.kind), mission.params, t)
+        rn, re, rd, vn, ve, vd = reference_python(int(mission.kind), mission.params, t)
         ff = 1.0 if scenario.feedforward else 0.0
         ref[:] = (rn, re, rd, vn * ff, ve * ff, vd * ff, mission.yaw_rad)
         if controller.kind is ControllerKind.PX4:
