@@ -87,7 +87,8 @@ def test_stale_reason_names_the_source_that_changed(tmp_path):
 
 
 def test_source_closure_lists_what_a_module_imports_and_nothing_else():
-    done = _run("import sim.rotations, json\nfrom sim import aot\n"
+    # hatch_build.py lies under the root but in no package: not a source of a kernel
+    done = _run("import sim.rotations, json, hatch_build\nfrom sim import aot\n"
                 "print(json.dumps(aot.source_closure()))")
     assert done.returncode == 0, done.stderr
     closure = json.loads(done.stdout)
