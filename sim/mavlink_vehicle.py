@@ -38,7 +38,14 @@ STATUSTEXT). The link rule saves the simulator most of its work when only one li
 Time: vehicle time runs at ``speed_factor`` times wall time (as PX4 SITL's lock-step speed
 factor); everything the vehicle does (rates, timeouts, faults) is on vehicle time. The loop is
 one thread: wait for packets until the next frame is due, then advance the physics one frame
-(10 ms), the commander, and the streams.
+(10 ms), the commander, and the streams. A frame that ends more than a few frames late
+(:class:`sim.pacing.PacingPolicy`'s ``catch_up_s``, 0.05 s of vehicle time) re-bases the
+clock: vehicle time stands still while the machine held the vehicle back, as under
+lock-step, rather than racing the missed frames afterwards. :class:`sim.pacing.Pacing`
+measures the achieved speed factor and the setpoint stream's gaps on the vehicle's clock,
+and while armed lowers the speed factor (halved, not below 1) when the vehicle is behind,
+saying so in a STATUSTEXT (``SIM speed x10 -> x5: ...``); the wall-time floors above follow
+the factor set.
 """
 
 from __future__ import annotations
@@ -65,6 +72,7 @@ from sim.mavlink_link import (
     LinkFaults,
 )
 from sim.mavlink_parameters import ParameterServer, ParameterTable
+from sim.pacing import Pacing, PacingPolicy
 from sim.px4_commander import (
     ACCEPTED,
     DENIED,
@@ -89,7 +97,7 @@ from sim.vehicle_model import VehicleModel
 from sim.vehicle_profile import VehicleProfile
 
 FRAME_S = 0.01
-MAX_LAG_S = 1.0  # wall seconds behind schedule before the clock is re-based (a suspend)
+MAX_LAG_S = 1.0  # wall seconds behind schedule that always re-base the clock (a suspend)
 # Offboard loss needs at least this many wall seconds without a setpoint: PX4's COM_OF_LOSS_T
 # (1 s) up to a speed factor of 3.3; at 10x, 3 vehicle seconds instead of 1. A 2-core machine
 # running the vehicle, mavsdk_server and the app at 10x holds the app back for 0.1 s now
@@ -113,6 +121,19 @@ class Glitch:
 
 
 @dataclass(frozen=True)
+class Stall:
+    """A test fault: the vehicle's loop does not run for ``for_s`` wall seconds once vehicle
+    time reaches ``at_s`` (a machine that holds the process back)."""
+
+    at_s: float
+    for_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not (self.at_s >= 0.0 and 0.0 < self.for_s <= 60.0):
+            raise ValueError(f"stall must start at >= 0 s and last (0, 60] wall s: {self!r}")
+
+
+@dataclass(frozen=True)
 class SimVehicleConfig:
     """Everything that makes one simulated vehicle.
 
@@ -131,6 +152,8 @@ class SimVehicleConfig:
         refuse_parameters: PARAM_SET of these names is refused (old value echoed).
         glitch: an estimate glitch, or None.
         stats_path: write a JSON of the run's statistics here on exit (benchmarks, tests).
+        pacing: when the vehicle counts itself behind and lowers its speed factor.
+        stall: a test fault that holds the loop back once, or None.
     """
 
     vehicle: VehicleProfile
@@ -146,6 +169,8 @@ class SimVehicleConfig:
     refuse_parameters: tuple[str, ...] = ()
     glitch: Glitch | None = None
     stats_path: Path | None = None
+    pacing: PacingPolicy = field(default_factory=PacingPolicy)
+    stall: Stall | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_factor) and 0.01 <= self.speed_factor <= 100.0):
@@ -243,6 +268,8 @@ class SimulatedVehicle:
         self._run_started = (time.monotonic(), time.process_time())
         self._statustext_id = 0
         self._texts: list[tuple[int, str]] = []
+        self.pacing = Pacing(config.speed_factor, config.pacing)
+        self.stall = config.stall  # a test may set one while the vehicle runs
         self.stats = {"frames": 0, "overruns": 0, "setpoints_wall_s": [], "commands": [],
                       "statustexts": [], "param_sets": 0, "handler_errors": 0}
 
@@ -251,6 +278,19 @@ class SimulatedVehicle:
     def time_s(self) -> float:
         """Vehicle time since boot [s]."""
         return self.model.time_s
+
+    @property
+    def speed_factor(self) -> float:
+        """The speed factor set now [vehicle s / wall s]: the one asked, or lower after the
+        vehicle fell behind in this flight (:mod:`sim.pacing`)."""
+        return self.pacing.speed
+
+    def _set_speed(self, speed: float) -> None:
+        """The wall-time floors of the failsafes follow the speed factor, so that they keep
+        their wall-time meaning (COM_DL_LOSS_T in wall seconds, offboard loss after at least
+        OFFBOARD_LOSS_MIN_WALL_S)."""
+        self.commander.heartbeat_time_scale = speed
+        self.commander.offboard_loss_min_s = OFFBOARD_LOSS_MIN_WALL_S * speed
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> SimulatedVehicle:
@@ -270,13 +310,22 @@ class SimulatedVehicle:
             link.close()
 
     def run(self, duration_s: float | None = None) -> None:
-        """The main loop, until :meth:`stop` (or ``duration_s`` of vehicle time)."""
-        speed = self.config.speed_factor
+        """The main loop, until :meth:`stop` (or ``duration_s`` of vehicle time).
+
+        Frame k is due ``k * FRAME_S / speed`` wall seconds after the clock's base; a frame
+        that ends more than ``catch_up_s`` of vehicle time (or MAX_LAG_S of wall time) after
+        its deadline re-bases the clock, so vehicle time stands still for the wall time
+        lost. After every frame :class:`sim.pacing.Pacing` is told the pace; a lower speed
+        factor re-bases the clock at the new rate.
+        """
         socks = {link.sock: link for link in self.links.values()}
         wall0 = time.monotonic()
         self._run_started = (wall0, time.process_time())
         cpu0, cpu_wall0 = time.process_time(), wall0
         frames = 0
+        speed = self.pacing.speed
+        catch_up_s = self.config.pacing.catch_up_s
+        armed = False
         try:
             while not self._stop.is_set():
                 deadline = wall0 + (frames + 1) * FRAME_S / speed
@@ -287,12 +336,29 @@ class SimulatedVehicle:
                     ready, _, _ = select.select(list(socks), [], [], wait)
                     for sock in ready:
                         self._receive(socks[sock])
+                stall = self.stall
+                if stall is not None and self.time_s >= stall.at_s:
+                    self.stall = None
+                    time.sleep(stall.for_s)  # the test fault: held back, nothing runs
                 self._frame()
                 frames += 1
                 now = time.monotonic()
-                if now - deadline > MAX_LAG_S:  # fell behind (machine busy): re-base the clock
+                late = now - deadline
+                rebased = late > min(MAX_LAG_S, catch_up_s / speed)
+                if rebased:  # fell behind (machine busy): vehicle time stands still
                     self.stats["overruns"] += 1
                     wall0 = now - frames * FRAME_S / speed
+                s = self.commander.s
+                new = self.pacing.arm(self.time_s) if s.armed and not armed else None
+                armed = s.armed
+                new = self.pacing.frame(self.time_s, now, late, rebased, s.armed,
+                                        s.mode is Mode.OFFBOARD) or new
+                if new is not None:
+                    speed = new
+                    self._set_speed(speed)
+                    wall0 = now - frames * FRAME_S / speed
+                for severity, text in self.pacing.pop_texts():
+                    self._statustext(severity, text)
                 if now - cpu_wall0 >= 1.0:
                     cpu = time.process_time()
                     self.load_percent = 100.0 * (cpu - cpu0) / (now - cpu_wall0)
@@ -319,6 +385,7 @@ class SimulatedVehicle:
         wall0, cpu0 = self._run_started
         doc["run_wall_s"] = time.monotonic() - wall0
         doc["run_cpu_s"] = time.process_time() - cpu0
+        doc["pacing"] = self.pacing.summary()
         tmp = Path(str(path) + ".tmp")
         tmp.write_text(json.dumps(doc))
         os.replace(tmp, path)
@@ -425,6 +492,7 @@ class SimulatedVehicle:
         if (pos is None and vel is None) or not all(math.isfinite(x) for x in values):
             return
         self.stats["setpoints_wall_s"].append(time.monotonic())
+        self.pacing.setpoint(self.time_s, self.commander.s.mode is Mode.OFFBOARD)
         self.commander.offboard_setpoint(OffboardSetpoint(pos, vel, yaw, self.time_s))
 
     def _on_command_long(self, link: Link, msg) -> None:

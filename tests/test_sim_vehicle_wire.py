@@ -3,6 +3,7 @@ the recorded real PX4 v1.15.2 session replayed against it (../shared/data/px4-si
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 from collections import Counter
@@ -12,6 +13,7 @@ import pytest
 from pymavlink import mavutil
 
 from sim.mavlink_parameters import decode_int32
+from sim.pacing import PacingPolicy
 from sim_helpers import running_vehicle
 
 PX4_SITL = Path(__file__).resolve().parents[2] / "shared" / "data" / "px4-sitl"
@@ -120,8 +122,12 @@ def replay_client_bytes(client, speed: float) -> tuple[list, float]:
     schedule at ``speed`` x; returns the vehicle's answers as (vehicle-time s, message) and
     the worst lateness of a send behind its schedule [s of wall time]."""
     t0 = client[0]._timestamp
-    # the recorded vehicle stood at local NED (-0.55, -0.32, 0.50): so does ours
-    with running_vehicle(speed_factor=speed, boot_s=0.0, start_ned_m=(-0.55, -0.32, 0.50)) as v:
+    # the recorded vehicle stood at local NED (-0.55, -0.32, 0.50): so does ours. The replay
+    # is open-loop on wall time: the vehicle keeps its schedule (frames raced back after a
+    # hiccup, up to MAX_LAG_S) and never lowers its speed factor, which a client on the
+    # vehicle's clock would follow and this one cannot
+    with running_vehicle(speed_factor=speed, boot_s=0.0, start_ned_m=(-0.55, -0.32, 0.50),
+                         pacing=PacingPolicy(adapt=False, catch_up_s=math.inf)) as v:
         local_port, remote_port = v.config.ports["api"]
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", remote_port))  # where MAVSDK listened (udpin)
