@@ -47,8 +47,10 @@ class FlightDisplay:
 
 
 def print_flight_summary(summary: dict) -> None:
-    """The flight's table: result, RMS per axis (cm, mrad) with max and p95, where the
-    recording and the backup went, what was restored."""
+    """The flight's table: result, RMS per axis (cm, mrad) with max and p95, the speed factor
+    achieved and the scored seconds affected (the WARNING line of a flight that fell behind
+    its clock is said on stderr when it lands), where the recording and the backup went, what
+    was restored."""
     from rich import box
 
     console = Console()
@@ -75,6 +77,12 @@ def print_flight_summary(summary: dict) -> None:
     for key, label in (("recording", "recording"), ("params_backup", "parameter backup")):
         if summary.get(key):
             console.print(f"{label}: {summary[key]}")
+    timing = summary.get("timing") or {}
+    if timing.get("achieved_speed_factor") is not None:
+        console.print(f"speed factor x{timing['achieved_speed_factor']:.3g} achieved of "
+                      f"x{timing['asked_speed_factor']:g} asked"
+                      + (f"; scored seconds affected: {timing['affected_s']:.1f} of "
+                         f"{timing['scored_s']:g} s" if timing.get("scored_s") else ""))
     if summary.get("left_changed"):
         console.print(f"[bold]left changed on the vehicle:[/bold] "
                       f"{', '.join(summary['left_changed'])}")

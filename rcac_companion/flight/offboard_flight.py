@@ -2,7 +2,12 @@
 
 Phases, on flight time: the vehicle's own clock (:class:`FlightClock`), so that a simulator
 that falls behind its speed factor, or a link that delays, never shifts the reference
-against the vehicle.
+against the vehicle. The clock runs at most a few timestamp intervals ahead of the vehicle's
+last timestamp, at the rate the timestamps show, and setpoints are sent when it reaches
+their time: a vehicle that is held back, or that lowers its speed factor, holds the stream
+back with it. How well the flight kept time (achieved speed factor, setpoint and telemetry
+gaps, the simulated vehicle's reports, the scored seconds affected) is measured by
+:class:`rcac_companion.flight.flight_timing.FlightTiming` and is the outcome's ``timing``.
 
 1. **arm and take off** to the mission's ``start_altitude_m`` above where the vehicle stands
    (MIS_TAKEOFF_ALT, uploaded with the gains)
@@ -30,16 +35,33 @@ from __future__ import annotations
 
 import asyncio
 import math
+import statistics
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from rcac_companion.errors import RcacError
+from rcac_companion.flight.flight_timing import FlightTiming
 from rcac_companion.missions import Mission, reference_python
 
 MIN_LINK_TIMEOUT_WALL_S = 0.5  # a faster-than-real-time simulator still gets this much
+# The flight clock runs ahead of the vehicle's last timestamp by at most this [flight s], or
+# four of the timestamps' intervals if longer (a slower stream): enough to run smoothly
+# between timestamps, not enough to stream seconds of setpoints ahead of a vehicle that the
+# machine holds back (at 10x, 0.1 wall s of a stalled vehicle was a second of reference).
+MAX_LEAD_S = 0.1
+# No new timestamp for STALE_WALL_S while position estimates keep coming (an autopilot that
+# does not send them), or nothing at all for DEAD_WALL_S (a vehicle gone, while the flight
+# waits for its landing without the link check): the clock runs on at its rate, so that
+# every phase's timeout keeps counting. A machine that held this process and the vehicle
+# back together for less than DEAD_WALL_S does not make the clock jump ahead of the vehicle.
+STALE_WALL_S = 0.5
+DEAD_WALL_S = 2.0
+RATE_WINDOW_WALL_S = 0.5  # the timestamps' rate is measured over this much wall time
+MIN_SLEEP_WALL_S = 0.0002
 
 
 class FlightAbort(RcacError):
@@ -180,42 +202,101 @@ class FlightOutcome:
     disarmed: bool = False
     setpoints_sent: int = 0
     stats: dict | None = None
+    timing: dict | None = None
 
 
 class FlightClock:
     """Flight time [s] on the vehicle's clock.
 
     The latest vehicle timestamp (ATTITUDE_QUATERNION's time_boot_ms, which MAVSDK passes on
-    as ``Quaternion.timestamp_us``) plus the wall time since it, times the speed factor;
-    never going back. Before the first timestamp, or for an autopilot that sends none, wall
-    time times the speed factor. Zero is when the clock was made.
+    as ``Quaternion.timestamp_us``) plus the wall time since it times ``rate``, the rate the
+    timestamps advance at over wall time (measured over RATE_WINDOW_WALL_S; the speed factor
+    until measured); at most ``max_lead_s`` (or four timestamp intervals, if longer) past the
+    latest timestamp, so that the clock waits for a vehicle that is held back instead of
+    running away from it. Past STALE_WALL_S without a timestamp while other telemetry is
+    :meth:`heard`, or DEAD_WALL_S without anything, it runs on at ``rate`` from there. Never
+    going back. Before the first timestamp, or for an autopilot that sends none, wall time
+    times the speed factor. Zero is when the clock was made.
+
+    Args:
+        speed_factor: the speed factor asked [flight s / wall s].
+        max_lead_s: see above [flight s].
+        wall: the wall clock [s] (monotonic; a test passes its own).
+        on_timestamp: called with ``(flight s, wall s)`` of every new timestamp.
     """
 
-    def __init__(self, speed_factor: float) -> None:
+    def __init__(self, speed_factor: float, max_lead_s: float = MAX_LEAD_S,
+                 wall: Callable[[], float] = time.monotonic,
+                 on_timestamp: Callable[[float, float], None] | None = None) -> None:
         self.speed_factor = speed_factor
-        self.wall0 = time.monotonic()
+        self.rate = speed_factor
+        self.max_lead_s = max_lead_s
+        self._wall = wall
+        self.on_timestamp = on_timestamp
+        self.wall0 = wall()
         self.offset: float | None = None  # vehicle time at flight time 0
         self.anchor: tuple[float, float] | None = None  # (flight time, wall time)
         self.last = 0.0
+        self._intervals: deque[float] = deque(maxlen=25)
+        self._rate_ref: tuple[float, float] | None = None
+        self._heard: tuple[float, float] | None = None  # (first, last) wall since a timestamp
+
+    def heard(self) -> None:
+        """Telemetry other than a timestamp arrived (a position estimate). A flow of it is
+        telemetry without a pause of half STALE_WALL_S since the latest timestamp."""
+        wall = self._wall()
+        h = self._heard
+        first = wall if h is None or wall - h[1] > 0.5 * STALE_WALL_S else h[0]
+        self._heard = (first, wall)
 
     def observe(self, vehicle_us: int) -> None:
         """A vehicle timestamp [us] just received."""
         if vehicle_us <= 0:
             return
-        wall = time.monotonic()
+        wall = self._wall()
         v = vehicle_us * 1e-6
         if self.offset is None:
             self.offset = v - (wall - self.wall0) * self.speed_factor
-        self.anchor = (v - self.offset, wall)
+        t = v - self.offset
+        if self.anchor is not None:
+            if t <= self.anchor[0]:
+                return  # the same timestamp again (or an older one): nothing new
+            self._intervals.append(t - self.anchor[0])
+        if self._rate_ref is None:
+            self._rate_ref = (t, wall)
+        elif wall - self._rate_ref[1] >= RATE_WINDOW_WALL_S:
+            rate = (t - self._rate_ref[0]) / (wall - self._rate_ref[1])
+            self.rate = min(max(rate, 0.01), 100.0)
+            self._rate_ref = (t, wall)
+        self.anchor = (t, wall)
+        self._heard = None
+        if self.on_timestamp is not None:
+            self.on_timestamp(t, wall)
+
+    def lead_limit(self) -> float:
+        """How far past the latest timestamp the clock may run [flight s]."""
+        if not self._intervals:
+            return self.max_lead_s
+        return max(self.max_lead_s, 4.0 * statistics.median(self._intervals))
 
     def now(self) -> float:
-        wall = time.monotonic()
+        wall = self._wall()
         if self.anchor is None:
             t = (wall - self.wall0) * self.speed_factor
         else:
-            t = self.anchor[0] + (wall - self.anchor[1]) * self.speed_factor
+            since = wall - self.anchor[1]
+            # telemetry kept coming, not a backlog read at once after this process was held
+            flowing = self._heard is not None and self._heard[1] - self._heard[0] > STALE_WALL_S
+            quiet = STALE_WALL_S if flowing else DEAD_WALL_S
+            ahead = min(since * self.rate,
+                        self.lead_limit() + max(0.0, since - quiet) * self.rate)
+            t = self.anchor[0] + ahead
         self.last = max(self.last, t)
         return self.last
+
+    def wall_seconds(self, flight_s: float) -> float:
+        """Wall time [s] that ``flight_s`` of flight time takes at the clock's rate."""
+        return max(0.0, flight_s / self.rate)
 
 
 def wrap_pi(a: float) -> float:
@@ -260,6 +341,7 @@ class _Telemetry:
             p, v = pv.position, pv.velocity
             self.position = np.array([p.north_m, p.east_m, p.down_m])
             self.velocity = np.array([v.north_m_s, v.east_m_s, v.down_m_s])
+            self.flight_clock.heard()
             self.last_position_t = self.clock()
             self.last_position_wall = time.monotonic()
             self.on_state(self.last_position_t, self.position, self.velocity)
@@ -324,7 +406,8 @@ class OffboardFlight:
         self.mission_t0: float | None = None  # flight time at mission time 0
         self.last_setpoint = None
         self.setpoints = 0
-        self.clock = FlightClock(plan.speed_factor)
+        self.timing = FlightTiming(plan.speed_factor, 1.0 / plan.rate_hz)
+        self.clock = FlightClock(plan.speed_factor, on_timestamp=self.timing.vehicle_time)
         self.tel = _Telemetry(autopilot, self.clock, self._on_state, self._on_mode,
                               self._on_text)
 
@@ -334,7 +417,8 @@ class OffboardFlight:
         return self.clock.now()
 
     async def sleep(self, flight_s: float) -> None:
-        await asyncio.sleep(max(0.0, flight_s / self.plan.speed_factor))
+        """Sleep ``flight_s`` of flight time, at the rate the vehicle's clock runs."""
+        await asyncio.sleep(self.clock.wall_seconds(flight_s))
 
     def _notify(self, method: str, *args) -> None:
         for obs in self.observers:
@@ -375,6 +459,9 @@ class OffboardFlight:
         self._notify("flight_mode", t, str(mode), armed, in_air)
 
     def _on_text(self, t, level, text) -> None:
+        report = self.timing.vehicle_text(t, text)
+        if report is not None and report[0] == "step":  # the simulated vehicle's new factor
+            self.clock.rate = report[2]
         level = {"emergency": "error", "alert": "error", "critical": "error", "error": "error",
                  "warning": "warning"}.get(level, "info")
         self.event(level, f"vehicle: {text.strip()}")
@@ -458,6 +545,7 @@ class OffboardFlight:
         self._send(here, np.zeros(3), plan.mission.yaw_rad)
         await self._offboard_call("start")
         self.event("info", "offboard started")
+        self.timing.stream_started(self.now())
         start, _ = plan.reference(0.0)
         start = start + self.origin
         await self._line(here, start)
@@ -484,6 +572,7 @@ class OffboardFlight:
         self.setpoints += 1
         t = self.now()
         self.samples.setpoint_t.append(t)
+        self.timing.setpoint(t)
         self._notify("setpoint", t, pos, vel if self.plan.feedforward else None, yaw)
 
     async def _offboard_call(self, name: str) -> None:
@@ -491,17 +580,26 @@ class OffboardFlight:
         await loop.run_in_executor(None, getattr(self.ap.offboard, name))
 
     async def _ticks(self, duration_s: float):
-        """Yield flight times at ``rate_hz`` for ``duration_s``, on an absolute schedule."""
+        """Yield flight times at ``rate_hz`` for ``duration_s``, on an absolute schedule of
+        flight time: each when the vehicle's clock reaches it. Ticks already overdue when a
+        later one is due too (the vehicle, or this process, was held back) are not sent: the
+        latest one is (counted in the timing as skipped); the last tick always is."""
         period = 1.0 / self.plan.rate_hz
         t0 = self.now()
         n = int(round(duration_s * self.plan.rate_hz))
-        for k in range(n + 1):
+        k = 0
+        while k <= n:
             due = t0 + k * period
-            wait = due - self.now()
-            if wait > 0:
-                await self.sleep(wait)
+            while (wait := due - self.now()) > 0:
+                await asyncio.sleep(max(self.clock.wall_seconds(wait), MIN_SLEEP_WALL_S))
+                self._check()
             self._check()
+            overdue = min(n - k, int((self.now() - due) / period))
+            if overdue > 0:
+                self.timing.skip(overdue)
+                k += overdue
             yield k * period
+            k += 1
 
     async def _line(self, a: np.ndarray, b: np.ndarray) -> None:
         dist = float(np.linalg.norm(b - a))
@@ -590,13 +688,18 @@ class OffboardFlight:
 
         s = self.samples.arrays()
         rms = stats = None
+        window = None
         if len(s["mission_t"]) and s["mission_t"].max() > self.plan.settle_s:
             err = np.column_stack([s["error"], s["yaw_error"]])
-            stats = error_stats(s["error_t"], err, self.scoring_window)
+            window = self.scoring_window
+            stats = error_stats(s["error_t"], err, window)
             rms = stats["rms"]
+        timing = self.timing.report(self.mission_t0, window, s["t"],
+                                    None if stats is None else stats["duration_s"],
+                                    self.clock.offset)
         return FlightOutcome(
             result="completed" if reason is None else "aborted", reason=reason,
             phase=self.phase, samples=self.samples, rms=rms, events=self.events,
             origin_ned_m=self.origin.tolist(), link_lost=link_lost,
             landed=not self.tel.in_air, disarmed=not self.tel.armed,
-            setpoints_sent=self.setpoints, stats=stats)
+            setpoints_sent=self.setpoints, stats=stats, timing=timing)

@@ -11,7 +11,11 @@
 3. Read every parameter the flight will change and write the backup (QGC ``.params``) beside
    the flight's outputs; print the diff. ``dry_run`` stops here.
 4. Upload with read-back; on any failure restore the backup (verified) and stop.
-5. Fly (:class:`rcac_companion.flight.offboard_flight.OffboardFlight`), recorded.
+5. Fly (:class:`rcac_companion.flight.offboard_flight.OffboardFlight`), recorded. A flight
+   that fell behind its clock (:mod:`rcac_companion.flight.flight_timing`: the vehicle slower
+   than its speed factor, setpoint or telemetry gaps, the scored seconds affected) ends with
+   a WARNING line, in the summary's ``timing`` and in the recording (``/timing``, metadata
+   ``timing``, the line in ``/log``).
 6. Put back the flight parameters (always) and, with ``restore_after``, the gains.
 
 Flight parameters, set for the flight only (backed up, uploaded and verified with the gains,
@@ -369,6 +373,7 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
 async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, summary
                ) -> FlightOutcome:
     from rcac_companion.flight.display import FlightDisplay
+    from rcac_companion.flight.flight_timing import warning_line
 
     observers = []
     recorder = live = None
@@ -395,12 +400,19 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
                 recorder.event(flight.now(), level, f"mavsdk: {text}")
         if live is not None:
             summary["rerun"] = live.close()
+    late = warning_line(outcome.timing)
     if recorder is not None:
+        if outcome.timing is not None:
+            recorder.timing(outcome.timing, flight.timing.windows())
+        if late:
+            recorder.event(flight.now(), "warning", late)
         path = recorder.close("completed" if outcome.result == "completed" else "aborted")
         summary["recording"] = str(path)
     for t, level, text in outcome.events:
         if level in ("warning", "error") or text.startswith(("abort", "vehicle:")):
             req.say(f"  [{t:6.1f} s] {text}")
+    if late:
+        req.say(late)
     return outcome
 
 
@@ -488,6 +500,7 @@ def _outcome_json(o: FlightOutcome) -> dict:
         "rms": o.rms, "stats": o.stats,
         "landed": o.landed, "disarmed": o.disarmed, "link_lost": o.link_lost,
         "setpoints_sent": o.setpoints_sent, "origin_ned_m": o.origin_ned_m,
+        "timing": o.timing,
         "events": [{"t_s": round(t, 3), "level": lv, "text": tx} for t, lv, tx in o.events],
     }
 

@@ -22,10 +22,15 @@ Three kinds of channels:
 - views (``/estimate/pose``, ``/setpoint/pose``, ``/tf``, ``/estimate/velocity``,
   ``/tracking_error``): one message per sample for Foxglove, at most ``view_hz`` (default
   50 Hz) of the samples.
-- events (``/flight_mode``, ``/log``, ``/parameters``): one message each, as they happen.
+- events (``/flight_mode``, ``/log``, ``/parameters``): one message each, as they happen;
+  ``/timing`` (``rcac.Timing``), written when the flight ends: how well it kept time, one
+  message per window of wall time (``pace``: the achieved speed factor), per setpoint or
+  telemetry gap, per window the vehicle was behind and per step of the simulated vehicle's
+  speed factor (:mod:`rcac_companion.flight.flight_timing`).
 
 File-level records: metadata ``flight`` (mission, start time, software, the caller's
-metadata), ``scoring`` (the scoring window) and ``result`` (written by close: how the flight
+metadata), ``scoring`` (the scoring window), ``timing`` (the flight's timing summary, each
+field as JSON text) and ``result`` (written by close: how the flight
 ended); attachments (mission file, gains file, parameter backup) under their own names.
 
 Not covered: protobuf encoding (see docs/records.md for the measurement behind the choice),
@@ -94,9 +99,12 @@ EVENT_CHANNELS = {
     "/flight_mode": "rcac.FlightMode",
     "/log": "foxglove.Log",
     "/parameters": "rcac.Parameters",
+    "/timing": "rcac.Timing",
 }
 LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 PARAMETER_ROLES = ("backup", "flown", "restored")
+TIMING_KINDS = ("pace", "setpoint_gap", "telemetry_gap", "behind", "vehicle_step",
+                "vehicle_behind")
 
 
 def _time(description: str) -> dict:
@@ -175,6 +183,17 @@ def json_schemas() -> dict[str, dict]:
             "rcac.Parameters", "a PX4 parameter set: backup (before upload), flown, restored",
             {**stamp, "role": {"enum": list(PARAMETER_ROLES)},
              "values": {"type": "object", "additionalProperties": {"type": ["number", "null"]}}}),
+        "rcac.Timing": _object(
+            "rcac.Timing", "how well the flight kept time: pace (achieved speed factor of a "
+            "window of wall time), setpoint_gap, telemetry_gap, behind (a window below the "
+            "speed factor in force), vehicle_step (the simulated vehicle changed its speed "
+            "factor), vehicle_behind (it said it was behind)",
+            {**stamp, "kind": {"enum": list(TIMING_KINDS)},
+             "end_s": {"type": "number", "description": "end, vehicle time since start [s]"},
+             "speed_factor": {"type": ["number", "null"],
+                              "description": "achieved (pace, behind, vehicle_behind) or "
+                              "new (vehicle_step) speed factor [vehicle s / wall s]"},
+             "text": {"type": "string"}}),
     }
     for name, columns in SAMPLE_CHANNELS.values():
         schemas[name] = _samples_schema(name, columns)

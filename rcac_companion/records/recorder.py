@@ -220,6 +220,37 @@ class FlightRecorder:
         self._writer.add_attachment(create_time=now, log_time=now, name=str(name),
                                     media_type=str(media_type), data=bytes(data))
 
+    def timing(self, report: dict, windows=()) -> None:
+        """How well the flight kept time (:meth:`rcac_companion.flight.flight_timing.
+        FlightTiming.report`): the ``timing`` metadata (each field as JSON text; a string as
+        itself) and one ``/timing`` message per window ``(start s, end s, wall s, achieved)`` in
+        ``windows``, per gap, per behind window and per report of the simulated vehicle."""
+        self._writer.add_metadata("timing", {str(k): v if isinstance(v, str) else json.dumps(v)
+                                             for k, v in report.items()})
+        rows: list[tuple[float, str, float, float | None, str]] = []
+        for a, b, wall, f in windows:
+            rows.append((a, "pace", b, f, f"x{f:.3g} over {wall:.2f} wall s"))
+        for key, kind in (("setpoint_gaps", "setpoint_gap"), ("telemetry_gaps", "telemetry_gap")):
+            for t, g in (report.get(key) or {}).get("list", []):
+                rows.append((t, kind, t + g, None, f"{g:.3f} s without a new "
+                             f"{'setpoint' if kind == 'setpoint_gap' else 'position estimate'}"))
+        for a, b, f in report.get("behind_windows", []):
+            rows.append((a, "behind", b, f, f"x{f:.3g} achieved"))
+        for t, old, new in report.get("vehicle_steps", []):
+            rows.append((t, "vehicle_step", t, new, f"the vehicle's speed factor x{old:.3g} -> "
+                         f"x{new:.3g}"))
+        for t, achieved, factor in report.get("vehicle_behind", []):
+            rows.append((t, "vehicle_behind", t, achieved,
+                         f"the vehicle said x{achieved:.3g} of x{factor:.3g}"))
+        for t, kind, end, f, text in rows:
+            if not (math.isfinite(t) and math.isfinite(end)):
+                continue
+            t = self._time(t)
+            self._event("/timing", t, {"t_s": t, "kind": kind, "end_s": float(end),
+                                       "speed_factor": (None if f is None or not math.isfinite(f)
+                                                        else float(f)),
+                                       "text": str(text)})
+
     def scoring(self, start_s: float, end_s: float) -> None:
         """The window [start_s, end_s] of vehicle time [s] the flight's RMS was computed over
         (replay then reports the same numbers)."""
