@@ -8,9 +8,13 @@ stored in every sample and event, exactly.
 
 Crash safety: the file is written as ``<final>.partial``; about every ``flush_interval_s`` of
 wall time the pending sample batches are written and ``Writer.flush()`` closes the current
-chunk, so a killed process loses at most that much; :meth:`FlightRecorder.close` writes the
-summary (``finish()``) and renames the file to its final name. A ``.partial`` file is still
-read by replay (the reader recovers every complete chunk).
+chunk, so a killed process loses at most that much; also after every ``flush_messages``
+messages, so that closing a chunk (its index is written message by message) never holds
+the flight back for long: a flight's second of wall time at 10x is about 2500 messages, 2.4
+ms to flush on an idle machine and up to 12 ms on a busy one (0.12 s of vehicle time
+without a setpoint, every 10 s); :meth:`FlightRecorder.close` writes the summary
+(``finish()``) and renames the file to its final name. A ``.partial`` file is still read by
+replay (the reader recovers every complete chunk).
 
 Cost: a few microseconds per call; samples are buffered as rows and written in batches of at
 most ``batch_size`` (benchmarks/bench_replay.py measures the recorder at 250 Hz).
@@ -63,6 +67,7 @@ class FlightRecorder:
         metadata: more strings about the flight (values are converted with ``str``; dicts and
             lists as JSON).
         flush_interval_s: wall time between chunk flushes [s].
+        flush_messages: a chunk is flushed after at most this many messages too.
         start_time_ns: log time of ``t_s = 0`` [ns since the Unix epoch] (default: now).
         view_hz: highest rate of the per-sample Foxglove view channels [Hz] (None: every
             sample); the sample channels always keep every sample.
@@ -72,7 +77,8 @@ class FlightRecorder:
     """
 
     def __init__(self, path: Path, *, mission_name: str, metadata: dict,
-                 flush_interval_s: float = 1.0, start_time_ns: int | None = None,
+                 flush_interval_s: float = 1.0, flush_messages: int = 500,
+                 start_time_ns: int | None = None,
                  view_hz: float | None = 50.0, batch_size: int = 250,
                  chunk_size: int = 1 << 20, overwrite: bool = False):
         from mcap.writer import CompressionType, Writer
@@ -83,8 +89,8 @@ class FlightRecorder:
         self.partial_path = self.path.with_name(self.path.name + ".partial")
         if self.path.exists() and not overwrite:
             raise RecorderError(f"{self.path}: a recording of that name exists")
-        if not (flush_interval_s > 0 and batch_size >= 1):
-            raise ValueError("flush_interval_s must be > 0 and batch_size >= 1")
+        if not (flush_interval_s > 0 and batch_size >= 1 and flush_messages >= 1):
+            raise ValueError("flush_interval_s must be > 0, batch_size and flush_messages >= 1")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.partial_path, "wb")  # closed by close()
@@ -93,6 +99,8 @@ class FlightRecorder:
                                 f"({exc.strerror or exc})") from None
         self.start_time_ns = time.time_ns() if start_time_ns is None else int(start_time_ns)
         self.flush_interval_s = float(flush_interval_s)
+        self.flush_messages = int(flush_messages)
+        self._unflushed = 0  # messages since the last flush
         self._view_period = 0.0 if not view_hz else 1.0 / float(view_hz)
         self._batch_size = int(batch_size)
         self._writer = Writer(self._file, chunk_size=chunk_size,
@@ -261,11 +269,12 @@ class FlightRecorder:
 
     def flush(self) -> None:
         """Write pending batches and close the current chunk (done about every
-        ``flush_interval_s`` on its own)."""
+        ``flush_interval_s`` or ``flush_messages`` on its own)."""
         for topic in self._samples:
             self._emit(topic)
         self._writer.flush()
         self._next_flush = time.monotonic() + self.flush_interval_s
+        self._unflushed = 0
 
     def close(self, result: str = "completed") -> Path:
         """Finish the file (summary and index), rename it to its final name and return that;
@@ -316,6 +325,7 @@ class FlightRecorder:
         log_time = self._log_time(ch.rows[0][0])
         self._writer.add_message(ch.channel_id, log_time, fmt.encode_columns(ch.keys, ch.rows),
                                  log_time)
+        self._unflushed += 1
         ch.count += len(ch.rows)
         ch.rows = []
 
@@ -334,16 +344,18 @@ class FlightRecorder:
         message = {"timestamp": fmt.foxglove_time(log_time), **message}
         self._writer.add_message(self._channels[topic], log_time, fmt.encode_numbers(message),
                                  log_time)
+        self._unflushed += 1
 
     def _event(self, topic: str, t: float, message: dict) -> None:
         log_time = self._log_time(t)
         message = {"timestamp": fmt.foxglove_time(log_time), **message}
         self._writer.add_message(self._channels[topic], log_time, fmt.encode_text(message),
                                  log_time)
+        self._unflushed += 1
         self._tick()
 
     def _tick(self) -> None:
-        if time.monotonic() >= self._next_flush:
+        if self._unflushed >= self.flush_messages or time.monotonic() >= self._next_flush:
             self.flush()
 
 
