@@ -34,6 +34,7 @@ flight ends with that said.
 from __future__ import annotations
 
 import asyncio
+import gc
 import math
 import statistics
 import time
@@ -501,7 +502,14 @@ class OffboardFlight:
 
     # -------------------------------------------------------------- the flight
     async def run(self) -> FlightOutcome:
-        """Fly; never raises for an abort (the outcome says), only for programming errors."""
+        """Fly; never raises for an abort (the outcome says), only for programming errors.
+
+        Everything allocated so far (the imported modules: numpy, MAVSDK, the recorder) is
+        moved out of the garbage collector's reach for the flight (``gc.freeze``): a full
+        collection over it took 38-55 ms in the middle of a flight, half a second of vehicle
+        time without a setpoint at 10x."""
+        gc.collect()
+        gc.freeze()
         self.tel.start()
         try:
             reason, link_lost = None, False
@@ -518,6 +526,7 @@ class OffboardFlight:
             return self._outcome(reason, link_lost)
         finally:
             await self.tel.stop()
+            gc.unfreeze()
 
     async def _fly(self) -> None:
         plan, ap = self.plan, self.ap
