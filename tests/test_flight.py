@@ -16,6 +16,7 @@ from conftest import learning_run
 from rcac_companion.cli import main
 from rcac_companion.gains import GainSet, save_gains
 from rcac_companion.transfer.px4_mapping import Mapping, gains_to_px4, with_phase_margin
+from sim.pacing import PacingPolicy
 from sim.px4_commander import Mode
 from sim.px4_parameters import GAIN_PARAMETERS, px4_defaults
 from sim.vehicles import X500
@@ -24,7 +25,9 @@ from sim_helpers import api_url, running_vehicle
 SPEED = 10.0  # a tenth of the flight time; twice that is at the edge on a busy 2-core machine
 # A busy 2-core machine can hold the app back 0.1 s of wall time, 1 s of the vehicle's at 10x:
 # the simulated vehicle's offboard-loss timeout has a wall-time floor for that (0.3 s: 3 vehicle
-# seconds here, sim.mavlink_vehicle.OFFBOARD_LOSS_MIN_WALL_S).
+# seconds here, sim.mavlink_vehicle.OFFBOARD_LOSS_MIN_WALL_S), and a vehicle that cannot keep
+# 10x lowers its speed factor (sim.pacing), so waits on vehicle time allow for x1 (WAIT_S).
+WAIT_S = 60.0
 
 
 @pytest.fixture
@@ -51,6 +54,25 @@ def wait_until(cond, timeout_s):
             return True
         time.sleep(0.05)
     return False
+
+
+def unaffected_rms(recording, timing):
+    """The horizontal RMS of a flight's recorded tracking error over its scoring window,
+    without the mission seconds its timing names as affected; and the seconds counted."""
+    from pathlib import Path
+
+    from rcac_companion.records.metrics import error_stats
+    from rcac_companion.records.read_log import read_flight_log
+
+    log = read_flight_log(Path(recording))
+    t, err = log.tracking.t, log.tracking.value
+    start, end = log.scoring_window
+    mission_t0 = timing["mission_t0_s"]
+    keep = np.ones(t.size, dtype=bool)
+    for a, b, _ in timing["affected"]:
+        keep &= ~((t >= a + mission_t0) & (t <= b + mission_t0))
+    stats = error_stats(t, err, (start, end), mask=keep)
+    return stats["rms"]["horizontal"], stats["duration_s"]
 
 
 def validate_prediction(gains, seeds=3, feedforward=False):
@@ -93,9 +115,18 @@ def test_learn_then_fly_helix_lands_verified_and_as_validate_predicts(gains_file
         assert len(list(backup)) == 1 and doc["recording"].endswith(".mcap")
     from rcac_companion.gains import load_gains
 
+    # the flight kept time, or said where it did not: on a busy machine the vehicle lowers
+    # its speed factor rather than degrade the flight, and what degraded all the same is
+    # named (timing.affected) and left out of the comparison, never more than a tenth
+    timing = doc["timing"]
+    assert timing["asked_speed_factor"] == SPEED and timing["scored_s"] == pytest.approx(50.0)
+    assert ("WARNING the flight fell behind its clock" in err) == timing["behind"], err[-2000:]
+    assert timing["affected_s"] <= 0.1 * timing["scored_s"], timing
     predicted = validate_prediction(load_gains(gains_file))["learned_px4"]
-    flown = doc["rms"]["horizontal"]
-    assert 1 / 1.5 <= flown / predicted <= 1.5, (flown, predicted)
+    flown, kept_s = unaffected_rms(doc["recording"], timing)
+    assert kept_s >= 0.9 * timing["scored_s"]
+    assert 1 / 1.5 <= flown / predicted <= 1.5, (flown, predicted, doc["rms"]["horizontal"],
+                                                  timing["vehicle_steps"], timing["affected"])
     # the recording replays to the RMS the flight printed (same samples, same window)
     env = dict(os.environ, RCAC_COMPANION_LOGS=str(tmp_path / "logs"))
     rep = subprocess.run([sys.executable, "-m", "rcac_companion.cli", "replay",
@@ -150,11 +181,11 @@ def test_link_cut_mid_flight_the_failsafe_holds_then_lands(tmp_path):
                                 env=env)
         assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
         t_offboard = v.time_s
-        assert wait_until(lambda: v.time_s > t_offboard + 20.0, 10.0)  # into the mission
+        assert wait_until(lambda: v.time_s > t_offboard + 20.0, WAIT_S)  # into the mission
         for link in v.links.values():  # cut, both ways, for good
             link.faults = LinkFaults(cut_at_s=v.time_s)
         try:
-            out, err = proc.communicate(timeout=40)
+            out, err = proc.communicate(timeout=40 + WAIT_S)
         except subprocess.TimeoutExpired:
             proc.kill()
             out, err = proc.communicate()
@@ -164,13 +195,100 @@ def test_link_cut_mid_flight_the_failsafe_holds_then_lands(tmp_path):
         assert "link lost" in err.strip().splitlines()[-1]
         # said, with the restore command
         assert set(doc["left_changed"]) == {"NAV_DLL_ACT", "MIS_TAKEOFF_ALT"}
-        assert wait_until(lambda: not v.commander.s.armed, 40.0)
+        assert wait_until(lambda: not v.commander.s.armed, 40.0 + WAIT_S)
         texts = [t for _, _, t in v.stats["statustexts"]]
         order = ["Failsafe activated", "Connection to ground station lost",
                  "Failsafe activated: entering Hold for 5 seconds",
                  "Landing at current position", "Landing detected", "Disarmed by landing"]
         assert [t for t in texts if t in order][-len(order):] == order
         assert v.commander.s.landed and v.commander.s.mode is Mode.HOLD
+
+
+@pytest.mark.slow
+def test_a_vehicle_held_back_lowers_its_speed_factor_and_the_flight_says_so(tmp_path):
+    """The vehicle's loop held back 0.3 wall s mid-mission (3 s of its time at 10x): its clock
+    stands still meanwhile (no seconds raced back afterwards), it halves its speed factor and
+    says so, the app follows it and ends with a WARNING; summary, --json and recording agree."""
+    from sim.mavlink_vehicle import OFFBOARD_LOSS_MIN_WALL_S, Stall
+    from sim.pacing import parse_text
+
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
+        proc = start_fly(["helix", "--params", "baseline", "--connect", api_url(v),
+                          "--speed-factor", str(SPEED)], tmp_path)
+        assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
+        stall = Stall(at_s=v.time_s + 20.0, for_s=0.3)
+        v.stall = stall
+        out, err = proc.communicate(timeout=60 + 3 * WAIT_S)
+        doc = json.loads(out)
+        assert proc.returncode == 0 and doc["result"] == "completed", err[-3000:]
+        assert doc["landed"] and doc["disarmed"] and v.stall is None
+        pacing = v.pacing.summary()
+        # the stall's window: behind, and a step down at its end (another may come from the
+        # machine itself: each one halves)
+        [step] = [s for s in pacing["steps"] if stall.at_s <= s[0] <= stall.at_s + 1.5 * SPEED]
+        assert step[2] == step[1] / 2.0 and pacing["lost_wall_s"] >= 0.3
+        assert pacing["worst_setpoint_gap_s"] < 2.0  # 3 s raced back would leave 3 s
+        # the failsafes' wall-time floors follow the factor
+        assert v.commander.offboard_loss_min_s == pytest.approx(
+            OFFBOARD_LOSS_MIN_WALL_S * v.speed_factor)
+        assert v.commander.heartbeat_time_scale == v.speed_factor < SPEED
+        texts = [t for _, _, t in v.stats["statustexts"]]
+        assert [parse_text(t)[1:] for t in texts if parse_text(t)] == [
+            tuple(s[1:]) for s in pacing["steps"]]
+    timing = doc["timing"]
+    assert [s[1:] for s in timing["vehicle_steps"]] == [s[1:] for s in pacing["steps"]]
+    assert timing["behind"] and timing["achieved_speed_factor"] < 0.9 * SPEED
+    warning = [ln for ln in err.splitlines() if ln.startswith("WARNING the flight fell behind")]
+    assert len(warning) == 1 and f"x{step[1]:g} -> x{step[2]:g} at" in warning[0]
+    assert f"vehicle: SIM speed x{step[1]:g} -> x{step[2]:g}" in err
+    from rcac_companion.records.mcap_reader import KNOWN_TOPICS, VIEW_SOURCES
+    from rcac_companion.records.mcap_scan import scan_mcap
+
+    scan = scan_mcap(doc["recording"], KNOWN_TOPICS, VIEW_SOURCES)
+    assert json.loads(scan.metadata["timing"]["vehicle_steps"]) == timing["vehicle_steps"]
+    kinds = [json.loads(p)["kind"] for _, p in scan.messages["/timing"]]
+    assert "vehicle_step" in kinds and "pace" in kinds
+    logs = [json.loads(p)["message"] for _, p in scan.messages["/log"]]
+    assert warning[0] in logs
+
+
+@pytest.mark.slow
+def test_a_gap_in_the_stream_names_the_scored_seconds_it_affected(tmp_path):
+    """Both links silent for 0.4 s of vehicle time mid-mission (0.04 wall s at 10x: no
+    abort): the app sees no estimate, sends no setpoint, and says which scored second."""
+    from sim.mavlink_link import LinkFaults
+
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5,
+                         pacing=PacingPolicy(adapt=False)) as v:
+        proc = start_fly(["helix", "--params", "baseline", "--connect", api_url(v),
+                          "--speed-factor", str(SPEED)], tmp_path)
+        assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
+        cut = LinkFaults(cut_at_s=v.time_s + 25.0, cut_for_s=0.4)
+        for link in v.links.values():
+            link.faults = cut
+        out, err = proc.communicate(timeout=60 + WAIT_S)
+        doc = json.loads(out)
+        assert proc.returncode == 0 and doc["result"] == "completed", err[-3000:]
+    timing = doc["timing"]
+    at = cut.cut_at_s - timing["vehicle_t0_s"]  # the cut in flight time
+    # the silence, seen both ways (one gap, or two if a message slipped in between)
+    tel = [g for g in timing["telemetry_gaps"]["list"] if at - 0.1 <= g[0] <= at + 0.5]
+    sp = [g for g in timing["setpoint_gaps"]["list"] if at - 0.2 <= g[0] <= at + 0.5]
+    assert tel and sp, timing
+    assert 0.3 <= sum(g[1] for g in tel) <= 0.7 and 0.2 <= sum(g[1] for g in sp) <= 0.7
+    m0 = timing["mission_t0_s"]  # the gaps are in flight time, the affected in mission time
+    [span] = [a for a in timing["affected"] if a[0] <= at - m0 + 0.3 and a[1] >= at - m0 + 0.1]
+    assert "telemetry gap" in span[2] and 10.0 <= span[0] <= 60.0
+    assert int(span[0]) in timing["affected_seconds"] and timing["behind"]
+    warning = [ln for ln in err.splitlines() if ln.startswith("WARNING the flight fell behind")]
+    assert len(warning) == 1 and "scored seconds affected: " in warning[0]
+    assert f"{timing['affected_s']:.1f} of 50 s" in warning[0]
+    from rcac_companion.records.mcap_reader import KNOWN_TOPICS, VIEW_SOURCES
+    from rcac_companion.records.mcap_scan import scan_mcap
+
+    scan = scan_mcap(doc["recording"], KNOWN_TOPICS, VIEW_SOURCES)
+    gaps = [json.loads(p) for _, p in scan.messages["/timing"]]
+    assert {g["t_s"] for g in gaps if g["kind"] == "telemetry_gap"} >= {g[0] for g in tel}
 
 
 def start_fly(args, tmp_path):
@@ -190,9 +308,9 @@ def test_ctrl_c_or_sigterm_mid_flight_lands_and_exits_non_zero(sig, tmp_path):
                           "--speed-factor", str(SPEED)], tmp_path)
         assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
         t = v.time_s
-        assert wait_until(lambda: v.time_s > t + 10.0, 10.0)
+        assert wait_until(lambda: v.time_s > t + 10.0, WAIT_S)
         proc.send_signal(getattr(signal, sig))
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=60 + WAIT_S)
         doc = json.loads(out)
         assert proc.returncode != 0 and doc["result"] == "aborted"
         assert doc["reason"].startswith("interrupted" if sig == "SIGINT" else "terminated")
@@ -213,7 +331,7 @@ def test_estimate_glitch_aborts_hold_then_land(offset, fence, reason, tmp_path):
                           "--speed-factor", str(SPEED), "--geofence", fence], tmp_path)
         assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
         v.model.inject_glitch(v.time_s + 15.0, 3.0, offset)
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=60 + WAIT_S)
         doc = json.loads(out)
         assert proc.returncode != 0 and doc["reason"].startswith(reason), doc["reason"]
         assert doc["landed"] and doc["disarmed"] and not v.commander.s.armed
