@@ -11,8 +11,8 @@ wall time the pending sample batches are written and ``Writer.flush()`` closes t
 chunk, so a killed process loses at most that much; also after every ``flush_messages``
 messages, so that closing a chunk (its index is written message by message) never holds
 the flight back for long: a flight's second of wall time at 10x is about 2500 messages, 2.4
-ms to flush on an idle machine and up to 12 ms on a busy one (0.12 s of vehicle time
-without a setpoint, every 10 s); :meth:`FlightRecorder.close` writes the summary
+ms to flush on an idle machine, and flights on a busy one had setpoint gaps of 0.10-0.12 s
+of vehicle time every 10 s; :meth:`FlightRecorder.close` writes the summary
 (``finish()``) and renames the file to its final name. A ``.partial`` file is still read by
 replay (the reader recovers every complete chunk).
 
