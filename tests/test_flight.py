@@ -281,7 +281,7 @@ def test_a_gap_in_the_stream_names_the_scored_seconds_it_affected(tmp_path):
     assert "telemetry gap" in span[2] and 10.0 <= span[0] <= 60.0
     assert int(span[0]) in timing["affected_seconds"] and timing["behind"]
     warning = [ln for ln in err.splitlines() if ln.startswith("WARNING the flight fell behind")]
-    assert len(warning) == 1 and "scored seconds affected: " in warning[0]
+    assert len(warning) == 1 and "scored mission seconds affected: " in warning[0]
     assert f"{timing['affected_s']:.1f} of 50 s" in warning[0]
     from rcac_companion.records.mcap_reader import KNOWN_TOPICS, VIEW_SOURCES
     from rcac_companion.records.mcap_scan import scan_mcap

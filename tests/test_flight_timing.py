@@ -157,7 +157,7 @@ def test_setpoint_gaps_are_the_scored_seconds_they_affected():
     line = warning_line(rep)
     assert line.startswith("WARNING the flight fell behind its clock")
     assert "2 setpoint gaps over 5 periods (worst 0.42 s)" in line
-    assert "scored seconds affected: 22 (0.4 of 50 s)" in line
+    assert "scored mission seconds affected: 22 (0.4 of 50 s)" in line
     assert "49.9 of the 50 scored seconds counted" in line
 
 
@@ -182,8 +182,8 @@ def test_a_slower_vehicle_and_its_steps_are_said_but_affect_no_second_by_themsel
     assert rep["affected"] == [] and rep["behind"]
     assert rep["achieved_speed_factor"] < 10.0
     line = warning_line(rep)
-    assert "the vehicle lowered its speed factor x10 -> x5 at 45.0 s" in line
-    assert "slowest second x4" in line and "scored seconds affected: none" in line
+    assert "the vehicle lowered its speed factor x10 -> x5 at 45.0 s of flight" in line
+    assert "slowest second x4" in line and "scored mission seconds affected: none" in line
 
 
 def test_telemetry_gaps_in_the_scored_window_and_too_few_seconds_counted():
@@ -236,3 +236,20 @@ def test_the_recording_carries_the_timing(tmp_path):
     assert step["speed_factor"] == 5.0 and step["t_s"] == 45.0
     logs = [json.loads(p)["message"] for _, p in scan.messages["/log"]]
     assert any(m.startswith("WARNING the flight fell behind") for m in logs)
+
+
+def test_the_summary_says_the_speed_factor_achieved(capsys):
+    from rcac_companion.flight.display import print_flight_summary
+
+    timing = FlightTiming(10.0, 0.02)
+    tel = flight(timing, gaps=[(32.1, 0.4)], steps=[(45.0, 10.0, 5.0)])
+    rep = timing.report(10.0, (20.0, 70.0), tel, counted_s=49.6)
+    summary = {"mission": "helix", "parameters": "baseline", "vehicle": "x500",
+               "result": "completed", "settle_s": 10.0, "duration_s": 60.0, "timing": rep,
+               "stats": None}
+    print_flight_summary(summary)
+    out = capsys.readouterr().out
+    assert f"speed factor x{rep['achieved_speed_factor']:.3g} achieved of x10 asked" in out
+    assert "0.4 of the 50 scored seconds affected" in out
+    print_flight_summary({**summary, "timing": None})  # a dry run, an old summary
+    assert "speed factor" not in capsys.readouterr().out

@@ -81,8 +81,8 @@ def print_flight_summary(summary: dict) -> None:
     if timing.get("achieved_speed_factor") is not None:
         console.print(f"speed factor x{timing['achieved_speed_factor']:.3g} achieved of "
                       f"x{timing['asked_speed_factor']:g} asked"
-                      + (f"; scored seconds affected: {timing['affected_s']:.1f} of "
-                         f"{timing['scored_s']:g} s" if timing.get("scored_s") else ""))
+                      + (f"; {timing['affected_s']:.1f} of the {timing['scored_s']:g} scored "
+                         "seconds affected" if timing.get("scored_s") else ""))
     if summary.get("left_changed"):
         console.print(f"[bold]left changed on the vehicle:[/bold] "
                       f"{', '.join(summary['left_changed'])}")

@@ -254,10 +254,11 @@ def warning_line(timing: dict) -> str | None:
     steps = [s for s in timing.get("vehicle_steps", []) if s[2] < s[1]]
     if steps:
         parts.append("the vehicle lowered its speed factor " + ", ".join(
-            f"x{old:.3g} -> x{new:.3g} at {t:.1f} s" for t, old, new in steps))
+            f"x{old:.3g} -> x{new:.3g} at {t:.1f} s of flight" for t, old, new in steps))
     slowest = timing.get("slowest_window")
     if slowest and timing.get("behind_windows"):
-        parts.append(f"slowest second x{slowest['speed_factor']:.3g} at {slowest['t_s']:.1f} s")
+        parts.append(f"slowest second x{slowest['speed_factor']:.3g} at {slowest['t_s']:.1f} s "
+                     "of flight")
     for key, what in (("setpoint_gaps", "setpoint gaps"), ("telemetry_gaps", "telemetry gaps")):
         g = timing.get(key) or {}
         if g.get("count"):
@@ -266,8 +267,8 @@ def warning_line(timing: dict) -> str | None:
                          f"{g['worst_s']:.2f} s)")
     if timing.get("scored_s"):
         secs = _ranges(timing.get("affected_seconds", []))
-        parts.append(f"scored seconds affected: {secs or 'none'} ({timing['affected_s']:.1f} of "
-                     f"{timing['scored_s']:g} s)")
+        parts.append(f"scored mission seconds affected: {secs or 'none'} "
+                     f"({timing['affected_s']:.1f} of {timing['scored_s']:g} s)")
         if timing.get("counted_s") is not None:
             parts.append(f"{timing['counted_s']:.1f} of the {timing['scored_s']:g} scored "
                          "seconds counted")
