@@ -13,10 +13,12 @@ from sim.vehicles import X500  # noqa: E402
 
 
 def first_test_instance() -> int:
-    """The first simulated-vehicle instance of this test process: 20 + 10 per pytest-xdist
-    worker (gw0, gw1, ...), so that parallel workers never race for the same ports."""
+    """The first simulated-vehicle instance of this test process: 20 + 15 per pytest-xdist
+    worker (gw0: 20-24, gw1: 35-39, ...). Instances 10, 30 or 40 apart share a port (one's
+    ground-station port is the other's API or local port), so two workers' ranges are never
+    a multiple of 10 apart, and within one both are never started at once."""
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    return 20 + 10 * int(worker[2:] or 0)
+    return 20 + 15 * int(worker[2:] or 0)
 
 
 @contextlib.contextmanager
@@ -24,7 +26,7 @@ def running_vehicle(parameters=None, **config):
     """A :class:`SimulatedVehicle` running on a thread; yields it (``.config.ports``).
     ``parameters``: PX4 parameters set on it before it starts (name -> value)."""
     first = first_test_instance()
-    config.setdefault("instance", free_instance(first=first, last=first + 9))
+    config.setdefault("instance", free_instance(first=first, last=first + 4))
     config.setdefault("vehicle", X500)
     vehicle = SimulatedVehicle(SimVehicleConfig(**config))
     for name, value in (parameters or {}).items():

@@ -83,3 +83,21 @@ def test_ports_taken_between_the_choice_and_the_bind_move_it_to_the_next_instanc
             vehicle.stop()
     finally:
         taken.close()
+
+
+def test_an_instance_whose_api_port_another_vehicle_streams_to_is_not_chosen():
+    # instance N's API port 14540 + N is where the vehicle at N - 10 sends its ground-station
+    # stream: fly listening there would hear two vehicles
+    import socket
+
+    from rcac_companion.flight.embedded_vehicle import API_LOCAL, GCS_LOCAL, free_instance
+
+    n = free_instance(first=75, last=85)
+    below = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    try:
+        for s, port in zip(below, (API_LOCAL + n, GCS_LOCAL + n)):  # a vehicle at n
+            s.bind(("127.0.0.1", port))
+        assert free_instance(first=n + 10, last=n + 10 + 5) != n + 10
+    finally:
+        for s in below:
+            s.close()

@@ -46,9 +46,13 @@ def _udp_free(port: int) -> bool:
 
 
 def free_instance(first: int = 0, last: int = 100) -> int:
-    """The first instance number whose four ports are free on loopback."""
+    """The first instance number whose four ports are free on loopback and that no other
+    vehicle's traffic reaches: instance N's API port (14540 + N) is instance N - 10's
+    ground-station port (14550 + N - 10), so a vehicle at N - 10 (its own ports bound)
+    rules N out; the other overlaps (N + 10, N - 30, N - 40) show as one of N's ports bound."""
     for n in range(first, last + 1):
-        if all(_udp_free(p + n) for p in (API_REMOTE, API_LOCAL, GCS_REMOTE, GCS_LOCAL)):
+        if all(_udp_free(p + n) for p in (API_REMOTE, API_LOCAL, GCS_REMOTE, GCS_LOCAL)) and \
+                (n < 10 or all(_udp_free(p + n - 10) for p in (API_LOCAL, GCS_LOCAL))):
             return n
     raise RcacError(f"no free simulated-vehicle instance in {first}-{last} (UDP ports 14540+N, "
                     "14580+N, 14550+N, 18570+N all taken)")
