@@ -452,6 +452,7 @@ def test_fly_summary_prints_every_figure_whole(width, capsys, monkeypatch):
                for k in ("rms", "max", "p95")
                for a in ("x", "y", "z", "horizontal", "yaw")]
     assert_whole(out, width, numbers, ["rms", "max", "p95"])
+    assert "cm" in out and "mrad" in out  # the units (once eaten as rich markup)
 
 
 # --- the real command, piped ---------------------------------------------------------------

@@ -7,7 +7,6 @@ import time
 
 from rich.console import Console
 from rich.live import Live
-from rich.table import Table
 from rich.text import Text
 
 REFRESH_S = 0.25
@@ -46,23 +45,27 @@ class FlightDisplay:
         self.live.update(Text(f"{phase:<9} t = {t_s:6.1f} s{err}"))
 
 
-def print_flight_summary(summary: dict) -> None:
+def print_flight_summary(summary: dict, console: Console | None = None) -> None:
     """The flight's table: result, RMS per axis (cm, mrad) with max and p95, the speed factor
     achieved and the scored seconds affected (the WARNING line of a flight that fell behind
     its clock is said on stderr when it lands), where the recording and the backup went, what
     was restored."""
     from rich import box
 
-    console = Console()
+    from rcac_companion.fitted_tables import FittedTable
+
+    console = console or Console()
     result = summary.get("result")
     title = (f"fly {summary['mission']} ({summary['parameters']}) on {summary['vehicle']}: "
              f"{result}" + (f" - {summary['reason']}" if summary.get("reason") else ""))
     stats = summary.get("stats") or {}
-    table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
-    table.add_column("")
+    # the unit under each axis (a header "x [cm]" was read as rich markup and lost "[cm]");
+    # FittedTable: a narrow console splits the table rather than cutting a number
+    table = FittedTable(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
+    table.add_column("", justify="left", key=True)
     axes = ("x", "y", "z", "horizontal", "yaw")
     for a in axes:
-        table.add_column(f"{a} [{'mrad' if a == 'yaw' else 'cm'}]", justify="right")
+        table.add_column(f"{'xy' if a == 'horizontal' else a}\n{'mrad' if a == 'yaw' else 'cm'}")
     for key in ("rms", "max", "p95"):
         row = stats.get(key) or {}
         cells = []
@@ -76,7 +79,7 @@ def print_flight_summary(summary: dict) -> None:
     console.print(f"scored over {window}, {setpoints} setpoints; {summary.get('autopilot')}")
     for key, label in (("recording", "recording"), ("params_backup", "parameter backup")):
         if summary.get(key):
-            console.print(f"{label}: {summary[key]}")
+            console.print(f"{label}: {summary[key]}", soft_wrap=True)  # a path, whole
     timing = summary.get("timing") or {}
     if timing.get("achieved_speed_factor") is not None:
         console.print(f"speed factor x{timing['achieved_speed_factor']:.3g} achieved of "
