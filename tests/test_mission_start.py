@@ -77,8 +77,10 @@ def still(p, seconds):
 
 
 def app_waypoint():
-    """fly waypoint: a line to r(0) (the waypoint itself), a 3-s hold, 60 s of the mission
-    (the same point). The start a ULog can know: the arrival."""
+    """fly waypoint as it flew until 2026-12-18 (and a log flown so by any tool): a line to
+    r(0), the waypoint itself, a 3-s hold, 60 s of the mission (the same point). The start a
+    ULog can know: the arrival. (fly now holds at the origin and flies the step: see
+    stepped_waypoint.)"""
     w = ORIGIN + WAYPOINT.reference(0.0)[0][0]
     t, p, marks = stream(line(HERE, w), still(w, 3.0), still(w, 60.0))
     return t, p, {"start": marks[1], "hold": marks[1], "app_start": marks[2]}
@@ -432,9 +434,9 @@ def recording_as_ulog(src: Path, dst: Path) -> None:
 
 @pytest.mark.slow
 def test_the_apps_own_flights_as_ulogs_are_fitted_where_fly_started_them(flown, tmp_path):
-    """The same flights without what the recording carries: the helix starts where fly
-    started it (within a setpoint period), the waypoint at the arrival, fly's 3-s hold
-    before fly's own start (any start in that hold fits as well: said so)."""
+    """The same flights without what the recording carries: each starts where fly started
+    it (within a setpoint period: fly holds a waypoint mission at its origin and flies the
+    step, so the step marks the start)."""
     for name in ("waypoint", "helix"):
         src = Path(flown[name]["recording"])
         recorded = find_mission_start(read_flight_log(src))
@@ -442,9 +444,8 @@ def test_the_apps_own_flights_as_ulogs_are_fitted_where_fly_started_them(flown, 
         recording_as_ulog(src, dst)
         fitted = find_mission_start(read_flight_log(dst))
         assert fitted.mission.name == name and fitted.method == "fitted"
+        assert abs(fitted.start_s - recorded.start_s) < 0.05, (fitted, recorded)
         if name == "helix":
-            assert abs(fitted.start_s - recorded.start_s) < 0.05, (fitted, recorded)
             assert fitted.hold_start_s == pytest.approx(recorded.hold_start_s, abs=0.05)
         else:
-            assert recorded.start_s - fitted.start_s == pytest.approx(3.0, abs=0.1)
-            assert fitted.ambiguous_s >= 2.9 and fitted.step_error_m < 0.5
+            assert fitted.step_error_m < 0.5  # the least squares alone: a still reference

@@ -15,7 +15,7 @@ gaps, the simulated vehicle's reports, the scored seconds affected) is measured 
    measured before arming, raised by the start altitude); PX4's Takeoff mode, then Hold;
 2. **offboard**: a position setpoint at the hover point first (PX4 refuses offboard without
    a stream), ``OffboardAsync.start``, then a straight line at ``transfer_speed_m_s`` to the
-   mission's start point r(0) and a hold of ``hold_s``;
+   mission's start point (:meth:`FlightPlan.start_point`) and a hold of ``hold_s``;
 3. **mission**: the reference r(t) + origin streamed at ``rate_hz`` for ``duration_s``,
    position only, or with the reference velocity as feed-forward (``feedforward``, as
    ``validate --feedforward``); the tracking error (estimate minus reference at the time of
@@ -46,7 +46,7 @@ import numpy as np
 
 from rcac_companion.errors import RcacError
 from rcac_companion.flight.flight_timing import FlightTiming
-from rcac_companion.missions import Mission, reference_python
+from rcac_companion.missions import Mission, TrajectoryKind, reference_python
 
 MIN_LINK_TIMEOUT_WALL_S = 0.5  # a faster-than-real-time simulator still gets this much
 # The flight clock runs ahead of the vehicle's last timestamp by at most this [flight s], or
@@ -144,6 +144,15 @@ class FlightPlan:
             raise RcacError(f"speed factor must be in [0.01, 100], got {self.speed_factor:g}")
         if not self.max_error_m > 0.0:
             raise RcacError(f"tracking error limit must be positive, got {self.max_error_m:g}")
+
+    def start_point(self) -> np.ndarray:
+        """Where the vehicle holds before the mission [m, NED from the mission origin]. A
+        waypoint mission starts from the origin, where learn and validate start it, so the
+        mission flies its first step (r(0) is that step's target: holding there made the
+        mission a hover); a helix or a sampled path starts on its first point r(0)."""
+        if self.mission.kind is TrajectoryKind.WAYPOINTS:
+            return np.zeros(3)
+        return self.reference(0.0)[0]
 
     def reference(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Mission reference at mission time ``t_s``: position and velocity, NED from the
@@ -555,8 +564,7 @@ class OffboardFlight:
         await self._offboard_call("start")
         self.event("info", "offboard started")
         self.timing.stream_started(self.now())
-        start, _ = plan.reference(0.0)
-        start = start + self.origin
+        start = plan.start_point() + self.origin
         await self._line(here, start)
         await self._hold_at(start, plan.hold_s)
         # the mission
