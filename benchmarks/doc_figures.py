@@ -906,9 +906,10 @@ def rewrite(outcomes: list[Outcome], root: Path = ROOT) -> list[str]:
     return sorted(by_doc)
 
 
-def selected(only: Sequence[str] | None, quick: bool) -> list[Figure]:
-    """The figures named by ``only`` (fnmatch patterns), the quick ones with ``quick``."""
-    figs = [f for f in FIGURES if not (quick and f.slow)]
+def selected(only: Sequence[str] | None, quick: bool, slow: bool = False) -> list[Figure]:
+    """The figures named by ``only`` (fnmatch patterns), the quick ones with ``quick``, the
+    slow ones with ``slow``."""
+    figs = [f for f in FIGURES if not (quick and f.slow) and not (slow and not f.slow)]
     if only:
         figs = [f for f in figs if any(fnmatch.fnmatchcase(f.name, p) for p in only)]
         if not figs:
@@ -946,10 +947,13 @@ def main(argv=None) -> int:
     mode.add_argument("--list", action="store_true", help="list the figures")
     ap.add_argument("--only", action="append", metavar="NAME",
                     help="only this figure (fnmatch pattern, e.g. 'learning.*'; repeatable)")
-    ap.add_argument("--quick", action="store_true", help="leave out the slow figures")
+    which = ap.add_mutually_exclusive_group()
+    which.add_argument("--quick", action="store_true", help="leave out the slow figures")
+    which.add_argument("--slow", action="store_true",
+                       help="only the slow figures (what CI checks beside the suite)")
     ap.add_argument("--json", action="store_true", help="print the outcome as JSON")
     args = ap.parse_args(argv)
-    figs = selected(args.only, args.quick)
+    figs = selected(args.only, args.quick, args.slow)
     if args.list:
         for f in figs:
             print(f"{f.name:34} {f.doc:20} {'slow ' if f.slow else 'quick'} {f.about}")

@@ -2,8 +2,10 @@
 (benchmarks/doc_figures.py; `python benchmarks/doc_figures.py --write` rewrites the stale ones).
 
 The quick figures (learning runs, validate, params export: a few seconds together) run in
-every suite; the slow ones (searches, the transfer study, the real-flight predictions) are
-marked slow."""
+every suite. The slow ones (the searches of docs/tuning.md, about 3000 learning runs of both
+missions, the transfer study, the real-flight predictions: 80-90 s on two cores, half of the
+suite's time before issue 16) are not tests of the product but of its docs: CI checks them
+beside the suite (`python benchmarks/doc_figures.py --check --slow` in .ci/run)."""
 
 from __future__ import annotations
 
@@ -38,10 +40,9 @@ def test_quick_figure_agrees_with_the_code(name):
     assert_agrees(doc_figures.evaluate(by_name(name)))
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", SLOW)
-def test_slow_figure_agrees_with_the_code(name):
-    assert_agrees(doc_figures.evaluate(by_name(name)))
+def test_ci_checks_the_slow_figures_beside_the_suite():
+    assert SLOW  # they exist, and .ci/run checks them
+    assert "benchmarks/doc_figures.py --check --slow" in (ROOT / ".ci" / "run").read_text()
 
 
 @pytest.mark.parametrize("figure", doc_figures.FIGURES, ids=lambda f: f.name)
