@@ -143,12 +143,16 @@ def test_uploaded_gains_change_the_flight_as_validate_says(tmp_path):
     rms = {}
     for name in ("baseline", "degraded"):
         with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=1) as v:
+            # 30 s of the helix, scored 10-30 s: the difference shows as well as over 60 s
             code, doc, err = fly(["helix", "--params", name, "--allow-out-of-range",
                                   "--connect", api_url(v), "--speed-factor", str(SPEED),
-                                  "--no-record"], tmp_path)
+                                  "--duration", "30", "--no-record"], tmp_path)
             assert code == 0, err
             rms[name] = doc["rms"]["horizontal"]
             rms[name + "_overruns"] = v.stats["overruns"]
+            if name == "baseline":  # PX4's defaults already: only the flight parameters are
+                # written (2), then restored; the other 23 read back in the backup, not set
+                assert len(doc["uploaded"]) == 25 and v.stats["param_sets"] <= 6, v.stats
             if name == "degraded":
                 assert v.table["MPC_XY_P"] == pytest.approx(0.475)
     assert rms["degraded"] / rms["baseline"] >= 1.5, rms
@@ -214,7 +218,7 @@ def test_a_vehicle_held_back_lowers_its_speed_factor_and_the_flight_says_so(tmp_
 
     with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
         proc = start_fly(["helix", "--params", "baseline", "--connect", api_url(v),
-                          "--speed-factor", str(SPEED)], tmp_path)
+                          "--speed-factor", str(SPEED), "--duration", "35"], tmp_path)
         assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
         stall = Stall(at_s=v.time_s + 20.0, for_s=0.3)
         v.stall = stall
@@ -261,7 +265,7 @@ def test_a_gap_in_the_stream_names_the_scored_seconds_it_affected(tmp_path):
     with running_vehicle(speed_factor=SPEED, boot_s=0.5,
                          pacing=PacingPolicy(adapt=False)) as v:
         proc = start_fly(["helix", "--params", "baseline", "--connect", api_url(v),
-                          "--speed-factor", str(SPEED)], tmp_path)
+                          "--speed-factor", str(SPEED), "--duration", "35"], tmp_path)
         assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
         cut = LinkFaults(cut_at_s=v.time_s + 25.0, cut_for_s=0.4)
         for link in v.links.values():
@@ -278,11 +282,11 @@ def test_a_gap_in_the_stream_names_the_scored_seconds_it_affected(tmp_path):
     assert 0.3 <= sum(g[1] for g in tel) <= 0.7 and 0.2 <= sum(g[1] for g in sp) <= 0.7
     m0 = timing["mission_t0_s"]  # the gaps are in flight time, the affected in mission time
     [span] = [a for a in timing["affected"] if a[0] <= at - m0 + 0.3 and a[1] >= at - m0 + 0.1]
-    assert "telemetry gap" in span[2] and 10.0 <= span[0] <= 60.0
+    assert "telemetry gap" in span[2] and 10.0 <= span[0] <= 35.0
     assert int(span[0]) in timing["affected_seconds"] and timing["behind"]
     warning = [ln for ln in err.splitlines() if ln.startswith("WARNING the flight fell behind")]
     assert len(warning) == 1 and "scored mission seconds affected: " in warning[0]
-    assert f"{timing['affected_s']:.1f} of 50 s" in warning[0]
+    assert f"{timing['affected_s']:.1f} of {timing['scored_s']:g} s" in warning[0]
     from rcac_companion.records.mcap_reader import KNOWN_TOPICS, VIEW_SOURCES
     from rcac_companion.records.mcap_scan import scan_mcap
 
@@ -344,7 +348,8 @@ def test_packet_loss_and_latency_complete_or_abort_safely(tmp_path):
     with running_vehicle(speed_factor=10.0, boot_s=0.5, seed=3,
                          faults=LinkFaults(packet_loss=0.2, latency_s=0.1)) as v:
         code, doc, err = fly(["helix", "--params", "baseline", "--connect", api_url(v),
-                              "--speed-factor", "10", "--no-record"], tmp_path, timeout=240)
+                              "--speed-factor", "10", "--duration", "20", "--no-record"],
+                             tmp_path, timeout=240)
         assert doc is not None, err
         if doc["result"] == "completed":
             assert code == 0 and doc["landed"] and doc["disarmed"]

@@ -370,17 +370,18 @@ def test_app_recording_of_another_mission_than_asked_is_one_error_line(tmp_path,
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory) -> dict[str, dict]:
     """One short waypoint and one short helix flight of ``fly`` on the simulated vehicle
-    (PX4 defaults, 25 s missions at 5x): each flight's --json summary."""
+    (PX4 defaults, 25 s missions at 10x: a busy machine slows the simulated vehicle, which
+    says so, rather than degrading the flight): each flight's --json summary."""
     from sim_helpers import api_url, running_vehicle
 
     folder = tmp_path_factory.mktemp("flown")
     env = dict(os.environ, RCAC_COMPANION_LOGS=str(folder / "logs"))
     out = {}
     for name in ("waypoint", "helix"):
-        with running_vehicle(speed_factor=5.0, boot_s=0.5) as v:
+        with running_vehicle(speed_factor=10.0, boot_s=0.5) as v:
             proc = subprocess.run([sys.executable, "-m", "rcac_companion.cli", "fly", name,
                                    "--params", "baseline", "--connect", api_url(v),
-                                   "--speed-factor", "5", "--duration", "25", "--json"],
+                                   "--speed-factor", "10", "--duration", "25", "--json"],
                                   capture_output=True, text=True, timeout=240, env=env)
         assert proc.returncode == 0, proc.stderr[-2000:]
         out[name] = json.loads(proc.stdout)

@@ -52,9 +52,12 @@ class UploadReport:
     """What an upload did.
 
     Attributes:
-        written: name -> value read back after writing.
+        written: name -> value on the vehicle: read back after writing, or as the backup
+            read it (``unchanged``).
         retries: extra write or read attempts that packet loss cost.
-        unchanged: names already at the target value (written anyway, verified).
+        unchanged: names already at the target value (not written: the backup read them at
+            that value just before; a write would cost a round trip and a flash write on the
+            vehicle for nothing).
     """
 
     written: dict[str, float] = field(default_factory=dict)
@@ -136,8 +139,9 @@ class VehicleParameters:
     async def upload(self, values: dict[str, float], backup: dict[str, float],
                      progress: Callable[[float], None] | None = None,
                      should_stop: Callable[[], bool] | None = None) -> UploadReport:
-        """Write ``values`` one by one, each read back. On any failure (or ``should_stop()``
-        turning true between two writes) put every name of ``values`` back to ``backup``
+        """Write ``values`` one by one, each read back; a name whose ``backup`` (read just
+        before) already holds its value is not written. On any failure (or ``should_stop()``
+        turning true between two writes) put every name written back to ``backup``
         (verified), then raise the failure, saying the restore was verified (or, if it was
         not, which parameters are left changed)."""
         missing = [n for n in values if n not in backup]
@@ -151,12 +155,15 @@ class VehicleParameters:
                     raise ParameterError("interrupted during the upload")
                 if same_value(backup[name], value, mav_type(name, self.types)):
                     report.unchanged.append(name)
+                    report.written[name] = backup[name]
+                    continue
                 report.written[name] = await self.write(name, value)
                 if progress:
                     progress((i + 1) / len(values))
         except (ParameterError, asyncio.CancelledError) as exc:
             failure = str(exc) if isinstance(exc, ParameterError) else "upload interrupted"
-            left = await self.restore({n: backup[n] for n in values})
+            left = await self.restore({n: backup[n] for n in values
+                                       if n not in report.unchanged})
             if left:
                 raise ParameterError(
                     f"{failure}; RESTORE FAILED, left changed on the vehicle: "

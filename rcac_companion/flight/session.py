@@ -348,7 +348,9 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
         if stop.is_set():
             raise RcacError("interrupted before the upload; nothing changed")
         report = await params.upload(targets, current, should_stop=stop.is_set)
-        say(f"uploaded and verified {len(report.written)} parameters"
+        say(f"uploaded and verified {len(report.written) - len(report.unchanged)} parameters"
+            + (f" ({len(report.unchanged)} already at their value, not written)"
+               if report.unchanged else "")
             + (f" ({report.retries} retries)" if report.retries else ""))
         summary["uploaded"] = report.written
         summary["upload_retries"] = report.retries
