@@ -28,3 +28,10 @@ def logs_tmp(tmp_path, monkeypatch):
     """Point the default logs folder at a temporary directory."""
     monkeypatch.setenv("RCAC_COMPANION_LOGS", str(tmp_path / "logs"))
     return tmp_path / "logs"
+
+
+def pytest_collection_modifyitems(config, items):
+    """Slow tests first, in their order: with several workers (pytest-xdist) the long ones
+    start at once and the short ones fill the time around them, instead of a long test
+    starting last and holding the suite up alone (a stable sort: the rest keep their order)."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

@@ -25,6 +25,9 @@ from rcac_companion.missions import builtin_mission_path, load_mission
 from rcac_companion.records.read_log import read_flight_log
 from rcac_companion.transfer.real_flights import FIT_TOLERANCE_M, find_mission_start
 
+# one worker runs this module: its module fixtures fly or fit for seconds (pytest-xdist)
+pytestmark = pytest.mark.xdist_group("mission_start")
+
 TOPICS = {
     "vehicle_local_position": [("uint64_t", "timestamp", 1), ("float", "x", 1),
                                ("float", "y", 1), ("float", "z", 1), ("float", "vx", 1),

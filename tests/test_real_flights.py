@@ -18,6 +18,9 @@ from rcac_companion.records.read_log import read_flight_log
 from sim.environment import TargetEnvironment
 from sim.sensors import AxisEstimatorError, EstimatorError, SensorNoise, SensorProfile
 
+# one worker runs this module: its module fixtures fly or fit for seconds (pytest-xdist)
+pytestmark = pytest.mark.xdist_group("real_flights")
+
 FLIGHTS = Path(__file__).resolve().parents[2] / "shared" / "data" / "px4-sitl" / "flights"
 
 
