@@ -114,7 +114,7 @@ NOT_SIMULATED = {"OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "DISTANCE_SEN
 # the sends fell up to 0.17 s of wall time behind their schedule on an idle machine (0.36 s at
 # 5x in CI), so the vehicle saw the commands in another order relative to its heartbeats, or
 # the offboard setpoints fall silent. Now: at most 0.08 s behind at 10x, once, at the start.
-SPEED = 5.0
+SPEED = 10.0
 
 
 def replay_client_bytes(client, speed: float) -> tuple[list, float]:
