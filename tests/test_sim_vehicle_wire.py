@@ -110,10 +110,11 @@ def read_tlog(name):
 # not sent by the simulator (documented in sim/px4_telemetry.py), or PX4's own gimbal requests
 NOT_SIMULATED = {"OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "DISTANCE_SENSOR",
                  "POSITION_TARGET_GLOBAL_INT", "COMMAND_LONG", "BAD_DATA"}
-# 5x, and the answers parsed after the replay: at 10x with the parsing inside the replay loop
-# the sends fell up to 0.17 s of wall time behind their schedule on an idle machine (0.36 s at
+# The answers are parsed after the replay: with the parsing inside the replay loop the sends
+# fell up to 0.17 s of wall time behind their schedule at 10x on an idle machine (0.36 s at
 # 5x in CI), so the vehicle saw the commands in another order relative to its heartbeats, or
-# the offboard setpoints fall silent. Now: at most 0.08 s behind at 10x, once, at the start.
+# the offboard setpoints fall silent. Since then at most 0.08 s behind at 10x, once, at the
+# start; 10x passed 3 of 3 with one CPU burner and 3 of 3 with two (issue 16: 35 -> 22 s).
 SPEED = 10.0
 
 
