@@ -316,6 +316,11 @@ def build(module: str, cpu: str = "", verbose: bool = False) -> Path:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NumbaPendingDeprecationWarning)
         from numba.pycc import CC
+        from numba.pycc.platform import external_compiler_works
+
+    if not external_compiler_works():
+        raise RuntimeError("no working C compiler (numba.pycc links the extension with one: "
+                           "install gcc or clang)")
 
     mod = importlib.import_module(module)
     declared = kernels(module)
@@ -367,7 +372,12 @@ def main(argv: list[str] | None = None) -> int:
             if path is not None:
                 print(f"{module}: {path.name} is current", flush=True)
                 continue
-            path = build(module, args.cpu)
+            try:
+                path = build(module, args.cpu)
+            except Exception as exc:  # one line: the install reports it and goes on
+                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                print(f"cannot precompile {module}: {first}", file=sys.stderr, flush=True)
+                return 1
             print(f"{module}: {path.name} in {time.perf_counter() - t0:.1f} s", flush=True)
         return 0
     modules = args.modules or sorted(
