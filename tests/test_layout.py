@@ -24,9 +24,11 @@ ALLOWED = {
     "transfer": {"learning", "records", "shared", "sim"},
     "tuning": {"learning", "transfer", "shared", "sim"},
     "flight": {"transfer", "records", "shared", "sim"},
-    "cli": {"learning", "transfer", "tuning", "flight", "records", "shared", "sim"},
+    "identification": {"records", "shared", "sim"},
+    "cli": {"learning", "transfer", "tuning", "flight", "records", "identification", "shared",
+            "sim"},
 }
-STAGES = {"learning", "transfer", "tuning", "flight", "records", "cli"}
+STAGES = {"learning", "transfer", "tuning", "flight", "records", "identification", "cli"}
 
 
 def module_name(path: Path) -> str:

@@ -1,11 +1,11 @@
 """The ``rcac-companion`` command: one module per command over the library.
 
 Each command module (``learn``, ``validate``, ``tune``, ``params``, ``fly``, ``sim_vehicle``,
-``replay``, ``report``) defines ``add_parser(sub)``, its arguments next to the code that runs
-them, and ``common`` holds what they share. The convention: errors the user can act on are
-raised as :class:`~rcac_companion.errors.RcacError` and printed by :func:`main` as one line,
-``rcac-companion: error: ...``, with exit status 1 (2 for bad usage, 130 for Ctrl-C); no
-traceback.
+``replay``, ``report``, ``identify``) defines ``add_parser(sub)``, its arguments next to the
+code that runs them, and ``common`` holds what they share. The convention: errors the user
+can act on are raised as :class:`~rcac_companion.errors.RcacError` and printed by
+:func:`main` as one line, ``rcac-companion: error: ...``, with exit status 1 (2 for bad usage,
+130 for Ctrl-C); no traceback.
 
 Only the standard library is imported to build the parser, so ``--help`` is quick; numpy,
 scipy, matplotlib, MAVSDK and Rerun load inside the command that needs them. The CLI may
@@ -20,6 +20,7 @@ import sys
 from rcac_companion import __version__
 from rcac_companion.cli import (
     fly,
+    identify,
     learn,
     params,
     replay,
@@ -31,7 +32,7 @@ from rcac_companion.cli import (
 from rcac_companion.cli.common import EXIT_FAILURE, Parser
 from rcac_companion.errors import RcacError
 
-COMMANDS = (learn, validate, tune, params, fly, sim_vehicle, replay, report)
+COMMANDS = (learn, validate, tune, params, fly, sim_vehicle, replay, report, identify)
 
 
 def build_parser() -> argparse.ArgumentParser:
