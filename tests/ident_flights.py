@@ -332,3 +332,23 @@ def with_base_numbers(truth: VehicleProfile, base: VehicleProfile) -> VehiclePro
     return dataclasses.replace(truth, name="base", inertia_kg_m2=base.inertia_kg_m2,
                                rotors=rotors, drag=base.drag,
                                px4_airframe=dict(base.px4_airframe))
+
+
+def flight_data(flight: dict, source: str = "drawn-flight"):
+    """The flight as :class:`IdentificationData` (what a ULog of it would give), with the
+    CA_* of its profile among the parameters."""
+    from rcac_companion.identification.data import IdentificationData, Series
+
+    t = flight["t"]
+    v = flight["vehicle"]
+    return IdentificationData(
+        source=Path(source), kind="ulog", gyro=Series(t, flight["gyro"]),
+        gyro_source="sensor_combined", accel=Series(t, flight["accel"]),
+        rates=Series(t, flight["rates"]), torque=Series(t, flight["torque"]),
+        thrust=Series(t, flight["thrust"][:, None]), motors=Series(t, flight["motors"]),
+        motors_source="actuator_motors", attitude=Series(t, flight["q"]),
+        velocity=Series(flight["pos_t"], flight["pos_vel"]),
+        position=Series(flight["pos_t"], flight["pos_pos"]), airborne=[(0.0, float(t[-1]))],
+        parameters={"IMU_GYRO_CUTOFF": 40.0, "THR_MDL_FAC": 0.0,
+                    **allocation_parameters(v)},
+        vehicle_type="multirotor", rotor_count=v.rotors.count, duration_s=float(t[-1]))

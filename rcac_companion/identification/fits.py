@@ -416,6 +416,7 @@ def _simulate_blocks(h: float, s: np.ndarray, w: np.ndarray, y: np.ndarray,
     the block's own constant, and its angular acceleration (b s - d w + e)."""
     sim = np.empty_like(w)
     acc = np.empty_like(w)
+    d = max(d, 0.0)  # a negative damping (an unexcited axis) would integrate away
     bounds = np.append(starts, w.size)
     for k0, k1 in zip(bounds[:-1], bounds[1:]):
         e = float(np.mean(y[k0:k1] - b * s[k0:k1] + d * w[k0:k1]))

@@ -267,7 +267,20 @@ def identify(paths: list[Path], base: str | None = None, mass_kg: float | None =
         IdentificationError: one line, for every refusal.
     """
     datas = [load_identification_data(Path(p)) for p in paths]
-    base_profile, base_how = resolve_base(base, datas[0])
+    return identify_data(datas, base, mass_kg, name, force, seed)
+
+
+def identify_data(datas: list[IdentificationData], base: str | VehicleProfile | None = None,
+                  mass_kg: float | None = None, name: str = "identified", force: bool = False,
+                  seed: int = 0) -> IdentificationResult:
+    """:func:`identify` on logs already read (``base`` may also be a profile)."""
+    paths = [d.source for d in datas]
+    if isinstance(base, VehicleProfile):
+        base_profile, base_how = base, f"profile {base.name!r}"
+    else:
+        base_profile, base_how = resolve_base(base, datas[0])
+    if base_profile.rotors is None:
+        raise IdentificationError(f"base profile {base_profile.name!r} has no rotors")
     logs = [fit_log(d, base_profile, seed=seed) for d in datas]
     poor = poor_fits(logs)
     if poor and not force:

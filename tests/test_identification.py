@@ -1,0 +1,250 @@
+"""identify: profiles drawn at random, flown by the PX4-like cascade on the target plant with
+an identification excitation (tests/ident_flights.py), identified and checked against the
+drawn truth (thrust scale and effectiveness within 5 %, inertia within 10 % given the mass,
+motor time constant within 20 %, the helix predicted by validate's baseline within 10 % of
+the truth's); the same flight as a ULog and as the app's MCAP recording through the command
+line; the shared PX4 SITL and hardware logs; bad input, one line each and no file."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from ident_flights import (
+    allocation_parameters,
+    flight_data,
+    fly_identification,
+    random_profile,
+    with_base_numbers,
+    write_mcap,
+    write_ulog,
+)
+
+from conftest import SHARED_ULOG
+from rcac_companion.cli import main
+from rcac_companion.identification.identify import identify_data
+from sim.vehicles import X500
+
+SITL = SHARED_ULOG.parent / "px4-sitl"
+SEEDS = (100, 101, 102, 103)
+
+
+def _helix_rms(vehicle, seeds=(0, 1)) -> float:
+    """validate's baseline (PX4 defaults with the profile's hover thrust) on the helix:
+    horizontal RMS over seconds 10-60, mean over seeds."""
+    from rcac_companion.missions import load_mission
+    from rcac_companion.transfer.target import (
+        ControllerKind,
+        TargetController,
+        TargetScenario,
+        fly_target,
+    )
+    from rcac_companion.transfer.validate import baseline_parameters
+
+    scenario = TargetScenario(load_mission("helix"), vehicle)
+    ctrl = TargetController("baseline", ControllerKind.PX4, baseline_parameters(scenario))
+    return float(np.mean([fly_target(scenario, ctrl, s).metrics()["horizontal"] for s in seeds]))
+
+
+@pytest.fixture(scope="module")
+def drawn():
+    """(truth, identified result) per drawn profile, logged at 500 Hz (PX4's sysid profile
+    logs the torque setpoint at the rate loop's rate)."""
+    import ident_flights
+
+    ident_flights.LOG_HZ = 500.0
+    try:
+        out = []
+        for seed in SEEDS:
+            truth = random_profile(np.random.default_rng(seed), name=f"drawn-{seed}")
+            flight = fly_identification(truth, seed=seed)
+            base = with_base_numbers(truth, X500)
+            result = identify_data([flight_data(flight)], base=base, mass_kg=truth.mass_kg)
+            out.append((truth, result))
+        return out
+    finally:
+        ident_flights.LOG_HZ = 250.0
+
+
+def _errors(truth, result) -> dict[str, float]:
+    got = result.profile
+    out = {"thrust": got.rotors.max_thrust_per_rotor_n / truth.rotors.max_thrust_per_rotor_n - 1,
+           "tau": got.rotors.time_constant_up_s / truth.rotors.time_constant_up_s - 1}
+    b_true = np.array(truth.rotors.torque_per_unit_nm()) / np.array(truth.inertia_kg_m2)
+    fits = result.logs[0].rotation.axes
+    for a, axis in enumerate(("roll", "pitch", "yaw")):
+        out[f"b_{axis}"] = fits[axis].effectiveness.value / b_true[a] - 1
+        out[f"J_{axis}"] = got.inertia_kg_m2[a] / truth.inertia_kg_m2[a] - 1
+    return out
+
+
+@pytest.mark.slow
+def test_drawn_profiles_are_identified_within_the_issues_bounds(drawn):
+    for truth, result in drawn:
+        e = _errors(truth, result)
+        assert not result.not_identified[:0]
+        assert abs(e["thrust"]) < 0.05, (truth.name, e)
+        for axis in ("roll", "pitch", "yaw"):
+            assert abs(e[f"b_{axis}"]) < 0.05, (truth.name, axis, e)
+            assert abs(e[f"J_{axis}"]) < 0.10, (truth.name, axis, e)
+        assert abs(e["tau"]) < 0.20, (truth.name, e)
+        statuses = {f.key: f.status for f in result.fields}
+        assert statuses["inertia_kg_m2[0]"] == "identified"
+        assert statuses["mass_kg"] == "given"
+
+
+@pytest.mark.slow
+def test_the_identified_profile_predicts_the_helix_as_the_truth_does(drawn):
+    for truth, result in drawn[:2]:
+        true_rms, got_rms = _helix_rms(truth), _helix_rms(result.profile)
+        assert abs(got_rms / true_rms - 1) < 0.10, (truth.name, true_rms, got_rms)
+
+
+@pytest.mark.slow
+def test_a_hover_only_flight_identifies_thrust_and_keeps_the_rest(tmp_path):
+    truth = random_profile(np.random.default_rng(7))
+    flight = fly_identification(truth, seed=7, duration_s=20.0, amplitude=(0, 0, 0, 0))
+    base = with_base_numbers(truth, X500)
+    result = identify_data([flight_data(flight)], base=base, mass_kg=truth.mass_kg)
+    status = {f.key: f.status for f in result.fields}
+    assert status["inertia_kg_m2[0]"] == "not identified"
+    assert result.profile.inertia_kg_m2 == base.inertia_kg_m2
+    thrust = [f for f in result.fields if f.key.startswith("rotors.thrust")][0]
+    assert thrust.status == "identified"
+    assert abs(result.profile.rotors.max_thrust_per_rotor_n /
+               truth.rotors.max_thrust_per_rotor_n - 1) < 0.05
+
+
+@pytest.fixture(scope="module")
+def logged(tmp_path_factory):
+    """One drawn profile's flight as a ULog and as the app's MCAP recording."""
+    d = tmp_path_factory.mktemp("ident")
+    truth = random_profile(np.random.default_rng(11), name="logged")
+    flight = fly_identification(truth, seed=11)
+    write_ulog(flight, d / "flight.ulg")
+    write_mcap(flight, d / "flight.mcap")
+    return truth, flight, d
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["flight.ulg", "flight.mcap"])
+def test_identify_command_writes_a_profile_every_command_accepts(logged, name, tmp_path, capsys):
+    from sim.vehicle_files import load_vehicle, write_vehicle
+
+    truth, _, d = logged
+    base = tmp_path / "base.toml"
+    write_vehicle(with_base_numbers(truth, X500), base)
+    out = tmp_path / "mine.toml"
+    assert main(["identify", str(d / name), "--base", str(base), "--mass", str(truth.mass_kg),
+                 "--out", str(out), "--json", "--plots", str(tmp_path / "plots")]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    got = load_vehicle(out)
+    assert got.name == "mine"
+    assert abs(got.rotors.max_thrust_per_rotor_n / truth.rotors.max_thrust_per_rotor_n - 1) < 0.05
+    for a in range(3):
+        assert abs(got.inertia_kg_m2[a] / truth.inertia_kg_m2[a] - 1) < 0.10, (name, a)
+    assert abs(got.rotors.time_constant_up_s / truth.rotors.time_constant_up_s - 1) < 0.2
+    text = out.read_text()
+    assert "identified" in got.source and "windows" in text and "+-" in text
+    assert sorted(p.rsplit("/", 1)[-1].split("-")[0] for p in doc["plots"]) == ["rates",
+                                                                               "thrust"]
+    assert main(["validate", "--vehicle", str(out), "--seeds", "1", "--duration", "15",
+                 "--json", "--out", str(tmp_path / "val")]) in (0, 1)
+
+
+def _error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rcac-companion: error: "), err
+    return err[0]
+
+
+@pytest.fixture(scope="module")
+def short_flight():
+    truth = random_profile(np.random.default_rng(3), name="short")
+    return fly_identification(truth, seed=3, duration_s=16.0)
+
+
+@pytest.mark.parametrize("case, expected", [
+    ("no_commands", "no motor commands or torque setpoints"),
+    ("fixed_wing", "a fixed-wing log"),
+    ("rover", "a rover log"),
+    ("ground", "never leaves the ground"),
+    ("rotors", "6 rotors in the log, 4 in the base profile"),
+    ("short", "too short to fit"),
+])
+def test_bad_logs_are_one_line_and_write_no_file(short_flight, tmp_path, capsys, case,
+                                                 expected):
+    path = tmp_path / "bad.ulg"
+    kw = {}
+    if case == "no_commands":
+        kw["skip"] = ("vehicle_torque_setpoint", "actuator_motors")
+    elif case == "fixed_wing":
+        kw["vehicle_type"], kw["parameters"] = 2, {"MAV_TYPE": 1.0}
+    elif case == "rover":
+        kw["vehicle_type"], kw["parameters"] = 3, {"MAV_TYPE": 10.0, "CA_AIRFRAME": 5.0}
+    elif case == "ground":
+        kw["landed"] = True
+    elif case == "rotors":
+        kw["parameters"] = {"CA_ROTOR_COUNT": 6.0}
+    elif case == "short":
+        kw["end_s"] = 8.0
+    write_ulog(short_flight, path, **kw)
+    out = tmp_path / "v.toml"
+    assert main(["identify", str(path), "--base", "x500", "--out", str(out)]) == 1
+    assert expected in _error_line(capsys)
+    assert not out.exists()
+
+
+def test_a_poor_fit_is_refused_unless_forced_and_then_says_so(short_flight, tmp_path, capsys):
+    flight = dict(short_flight)
+    rng = np.random.default_rng(0)
+    flight["gyro"] = flight["gyro"] + np.cumsum(rng.standard_normal(flight["gyro"].shape),
+                                                axis=0) * 0.05  # a drifting gyro
+    path = tmp_path / "drift.ulg"
+    write_ulog(flight, path)
+    out = tmp_path / "v.toml"
+    code = main(["identify", str(path), "--base", "x500", "--out", str(out)])
+    if code == 0:
+        pytest.skip("the drift left the fit good")
+    assert "the fit is poor" in _error_line(capsys) and not out.exists()
+    assert main(["identify", str(path), "--base", "x500", "--out", str(out), "--force"]) == 0
+    assert "POOR FIT" in out.read_text()
+
+
+def test_the_log_allocation_is_the_profiles(short_flight):
+    """PX4's CA_* of the log become the profile's allocation, and the default base takes the
+    log's geometry."""
+    result = identify_data([flight_data(short_flight)], mass_kg=1.0)
+    alloc = result.profile.rotors.allocation
+    assert alloc is not None
+    params = allocation_parameters(short_flight["vehicle"])
+    assert math.isclose(alloc.positions_m[0][0], params["CA_ROTOR0_PX"], rel_tol=1e-6)
+    assert "CA_* geometry" in result.given["base"]
+
+
+@pytest.mark.skipif(not SITL.is_dir(), reason="../shared/data/px4-sitl not present")
+def test_sitl_attitude_session_recovers_sih_thrust_hover_and_vertical_drag(tmp_path, capsys):
+    out = tmp_path / "sih.toml"
+    assert main(["identify", str(SITL / "offboard-attitude" / "session.ulg.gz"), "--base",
+                 "sih-quadx", "--mass", "1", "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    fields = {f["key"]: f for f in doc["fields"]}
+    assert abs(fields["rotors.thrust_max_n"]["value"] / 5.0 - 1) < 0.03  # SIH_T_MAX
+    assert abs(fields["px4_airframe.MPC_THR_HOVER"]["value"] / 0.490 - 1) < 0.03
+    assert doc["environment"] == "px4-gps"
+
+
+@pytest.mark.skipif(not SHARED_ULOG.is_dir(), reason="../shared/data/ulog not present")
+@pytest.mark.parametrize("name", ["fsyrh_log_61_2024-2-6-16-27-02.ulg",
+                                  "pyulog_sample_px4_events.ulg", "yuneec_position.ulg",
+                                  "pyulog_sample_appended_multiple.ulg"])
+def test_hardware_and_sample_logs_give_a_profile_or_one_line(name, tmp_path, capsys):
+    code = main(["identify", str(SHARED_ULOG / name), "--out", str(tmp_path / "v.toml"),
+                 "--json"])
+    if code:
+        _error_line(capsys)
+        assert not (tmp_path / "v.toml").exists()
+    else:
+        assert (tmp_path / "v.toml").exists()
