@@ -43,7 +43,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import signal
 
 from rcac_companion.identification.data import IdentificationData, Series
 
@@ -140,17 +139,60 @@ def sample(series: Series, t: np.ndarray, held: bool) -> np.ndarray:
                             for j in range(series.values.shape[1])])
 
 
+def recursion(a: complex | float, v: np.ndarray, y_init) -> np.ndarray:
+    """``y[k] = a y[k-1] + v[k]`` along axis 0 from ``y[-1] = y_init``, |a| < 1, in blocks
+    of vectorized sums (numpy only: scipy.signal alone takes about 1.8 s to import, more
+    than half of identify's budget on a 10-minute log)."""
+    v = np.asarray(v)
+    dtype = np.result_type(v, a, complex if isinstance(a, complex) else float)
+    out = np.empty(v.shape, dtype=dtype)
+    la = -math.log(abs(a)) if abs(a) > 0 else 1e3
+    size = int(max(1, min(512, 300.0 / max(la, 1e-12))))
+    j = np.arange(size)
+    shape = (-1,) + (1,) * (v.ndim - 1)
+    prev = np.asarray(y_init, dtype=dtype)
+    for k0 in range(0, v.shape[0], size):
+        blk = v[k0:k0 + size]
+        m = blk.shape[0]
+        up = (a ** (j[:m] + 1.0)).reshape(shape)
+        down = (a ** (-j[:m].astype(float))).reshape(shape)
+        y = up / a * np.cumsum(blk * down, axis=0) + up * prev
+        out[k0:k0 + m] = y
+        prev = y[-1]
+    return out
+
+
+def butterworth2(cutoff_hz: float, fs: float) -> tuple[float, float, float, float, float]:
+    """(b0, b1, b2, a1, a2) of a 2nd-order Butterworth low-pass (bilinear, pre-warped), as
+    scipy.signal.butter(2, cutoff, fs=fs) gives them."""
+    k = math.tan(math.pi * cutoff_hz / fs)
+    norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
+    b0 = k * k * norm
+    return b0, 2.0 * b0, b0, 2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm
+
+
+def biquad_filter(coef, x: np.ndarray) -> np.ndarray:
+    """The biquad ``coef`` (:func:`butterworth2`) along axis 0, started at rest on x[0] (unit
+    DC gain), by partial fractions into two complex first-order recursions."""
+    b0, b1, b2, a1, a2 = coef
+    p = complex(np.roots([1.0, a1, a2])[0])
+    q = p.conjugate()
+    # H(z) = c0 + r / (1 - p z^-1) + conj(r) / (1 - q z^-1)
+    c0 = b2 / a2
+    num = lambda z: b0 + b1 / z + b2 / z ** 2  # noqa: E731
+    r = (num(p) - c0 * (1 + a1 / p + a2 / p ** 2)) / (1 - q / p)
+    x0 = x[0]
+    w = recursion(p, x, x0 / (1 - p))
+    return c0 * x + 2.0 * np.real(r * w)
+
+
 def _lowpass(grid: Grid, x: np.ndarray, cutoff_hz: float) -> np.ndarray:
     """Causal 2nd-order Butterworth per segment, started at rest on the first value."""
     fs = 1.0 / grid.h
-    wn = min(cutoff_hz, 0.45 * fs) / (0.5 * fs)
-    sos = signal.butter(2, wn, output="sos")
-    zi0 = signal.sosfilt_zi(sos)
+    coef = butterworth2(min(cutoff_hz, 0.45 * fs), fs)
     out = np.empty_like(x, dtype=float)
     for a, b in grid.segments:
-        seg = x[a:b]
-        zi = zi0[:, :, None] * seg[0][None, None, :] if seg.ndim == 2 else zi0 * seg[0]
-        out[a:b] = signal.sosfilt(sos, seg, axis=0, zi=zi)[0]
+        out[a:b] = biquad_filter(coef, x[a:b])
     return out
 
 
@@ -164,8 +206,10 @@ def _lag(grid: Grid, x: np.ndarray, tau: float) -> np.ndarray:
     out = np.empty_like(x, dtype=float)
     for s0, s1 in grid.segments:
         seg = x[s0:s1]
-        zi = ((a + b1) * seg[0])[None, ...]  # at rest on the first value
-        out[s0:s1] = signal.lfilter([b0, b1], [1.0, -a], seg, axis=0, zi=zi)[0]
+        v = b0 * seg
+        v[1:] += b1 * seg[:-1]
+        v[0] += b1 * seg[0]
+        out[s0:s1] = recursion(a, v, seg[0])  # at rest on the first value
     return out
 
 
@@ -422,7 +466,10 @@ def _simulate_blocks(h: float, s: np.ndarray, w: np.ndarray, y: np.ndarray,
         e = float(np.mean(y[k0:k1] - b * s[k0:k1] + d * w[k0:k1]))
         u = b * s[k0:k1] + e
         a = 1.0 - h * d
-        sim[k0:k1] = signal.lfilter([0.0, h], [1.0, -a], u, zi=[w[k0]])[0]
+        v = np.empty(k1 - k0)
+        v[0] = 0.0
+        v[1:] = h * u[:-1]
+        sim[k0:k1] = recursion(a, v, w[k0] / a) if a > 0 else w[k0]
         acc[k0:k1] = u - d * w[k0:k1]
     return sim, acc
 
@@ -547,9 +594,13 @@ def fit_thrust(data: IdentificationData, mixer: np.ndarray, tau: float, gravity:
     f = theta[1] / total if total else math.nan
     f_b = boots[:, 1] / total_b
     curve = Estimate(float(f), float(np.nanstd(f_b)), "") if curve_free else None
-    curve_ok = bool(curve is not None and curve.sigma < 0.1 and -0.1 <= f <= 1.1)
+    fac = data.parameters.get("THR_MDL_FAC", 0.0)
+    # a curve is taken only where the data demand one: sure to 0.1 and away from PX4's own
+    # THR_MDL_FAC by more than 0.1 and 3 sigma (a spurious curve, extrapolated to full
+    # command, moves F_max by several per cent)
+    curve_ok = bool(curve is not None and curve.sigma < 0.1 and -0.1 <= f <= 1.1
+                    and abs(f - fac) > max(0.1, 3.0 * curve.sigma))
     if curve_free and not curve_ok:  # refit with the curve fixed at PX4's own setting
-        fac = data.parameters.get("THR_MDL_FAC", 0.0)
         r_fixed = (1.0 - fac) * r1 + fac * r2_
         cols[0] = _lowpass(grid, r_fixed, THRUST_CUTOFF_HZ)
         return _refit_fixed(grid, cols, idx, block_of, nb, drag_free, gravity,
