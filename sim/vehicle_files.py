@@ -40,6 +40,10 @@ order. Layout (optional tables and keys marked):
     MPC_THR_HOVER = 0.60            # names and ranges of sim/px4_parameters.py
     SYS_AUTOSTART = 4001
 
+    [provenance]                    # optional, free-form: where the numbers come from, as
+    tool = "rcac-companion identify"  # data (identify writes its logs, windows, fit quality
+                                      # and uncertainty per field); kept, never flown
+
 Checks on load (each a one-line :class:`sim.vehicle_profile.VehicleError` naming the file and the
 key): UTF-8 TOML; no unknown key; types; finite numbers; positive mass, inertia, gravity,
 moment ratio, time constants, thrust constant and limits; limits ordered; one direction of
@@ -109,6 +113,9 @@ def parse_vehicle(doc: dict, where: str) -> VehicleProfile:
     allocation_table = f.table_of("allocation")
     drag_table = f.table_of("drag")
     airframe_table = f.table_of("px4_airframe")
+    provenance = f.raw("provenance", {})
+    if not isinstance(provenance, dict):
+        raise f.fail("provenance", f"a table, found {type(provenance).__name__}")
     f.finish()
     try:
         allocation = None if allocation_table is None else _allocation(allocation_table)
@@ -119,7 +126,7 @@ def parse_vehicle(doc: dict, where: str) -> VehicleProfile:
         airframe = {} if airframe_table is None else _airframe(airframe_table)
         return VehicleProfile(name=name, mass_kg=mass, inertia_kg_m2=inertia,
                               gravity_m_s2=gravity, source=source, rotors=rotors, drag=drag,
-                              px4_airframe=airframe)
+                              px4_airframe=airframe, provenance=provenance)
     except VehicleError as exc:
         message = str(exc)
         if message.startswith(where):
@@ -230,6 +237,8 @@ def vehicle_document(vehicle: VehicleProfile) -> dict:
                    "angular_nm_per_rad_s": list(d.angular_nm_per_rad_s)}
     if vehicle.px4_airframe:
         doc["px4_airframe"] = dict(vehicle.px4_airframe)
+    if vehicle.provenance:
+        doc["provenance"] = dict(vehicle.provenance)
     return doc
 
 

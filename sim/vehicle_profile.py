@@ -335,6 +335,8 @@ class VehicleProfile:
         rotors: rotors, motors and ESCs (None: a rigid body only, the ideal model).
         drag: airframe drag and angular damping.
         px4_airframe: PX4 parameters this airframe's config sets over PX4's defaults.
+        provenance: free-form plain data on where the numbers come from (a fitted profile's
+            logs, windows, quality and uncertainty per field); never used by the physics.
     """
 
     name: str
@@ -345,6 +347,7 @@ class VehicleProfile:
     rotors: Rotors | None = None
     drag: Drag = field(default_factory=Drag)
     px4_airframe: dict[str, float] = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
         if not _positive(self.mass_kg):

@@ -148,6 +148,13 @@ def test_identify_command_writes_a_profile_every_command_accepts(logged, name, t
     assert abs(got.rotors.time_constant_up_s / truth.rotors.time_constant_up_s - 1) < 0.2
     text = out.read_text()
     assert "identified" in got.source and "windows" in text and "+-" in text
+    # the provenance as data: logs, windows, what was given, every field's status and sigma
+    prov = got.provenance
+    assert prov["tool"] == "rcac-companion identify" and prov["logs"] == [str(d / name)]
+    assert prov["mass_from"] == "--mass" and prov["mass_kg"] == truth.mass_kg
+    assert prov["windows_s"] and all(b > a for w in prov["windows_s"].values() for a, b in w)
+    inertia = prov["fields"]["inertia_kg_m2[0]"]
+    assert inertia["status"] == "identified" and 0 < inertia["sigma"] < inertia["value"]
     assert sorted(p.rsplit("/", 1)[-1].split("-")[0] for p in doc["plots"]) == ["rates",
                                                                                "thrust"]
     assert main(["validate", "--vehicle", str(out), "--seeds", "1", "--duration", "15",
@@ -197,20 +204,45 @@ def test_bad_logs_are_one_line_and_write_no_file(short_flight, tmp_path, capsys,
     assert not out.exists()
 
 
-def test_a_poor_fit_is_refused_unless_forced_and_then_says_so(short_flight, tmp_path, capsys):
-    flight = dict(short_flight)
-    rng = np.random.default_rng(0)
-    flight["gyro"] = flight["gyro"] + np.cumsum(rng.standard_normal(flight["gyro"].shape),
-                                                axis=0) * 0.05  # a drifting gyro
-    path = tmp_path / "drift.ulg"
-    write_ulog(flight, path)
+def test_a_poor_fit_is_refused_unless_forced_and_then_says_so(short_flight, tmp_path, capsys,
+                                                             monkeypatch):
+    # what makes a fit poor is tested on poor_fits itself (below); here the refusal and --force
+    from rcac_companion.identification import identify as ident
+
+    monkeypatch.setattr(ident, "poor_fits", lambda logs: ["flight.ulg: roll rate VAF 0.40 < 0.6"])
+    path = tmp_path / "flight.ulg"
+    write_ulog(short_flight, path)
     out = tmp_path / "v.toml"
-    code = main(["identify", str(path), "--base", "x500", "--out", str(out)])
-    if code == 0:
-        pytest.skip("the drift left the fit good")
-    assert "the fit is poor" in _error_line(capsys) and not out.exists()
+    assert main(["identify", str(path), "--base", "x500", "--out", str(out)]) == 1
+    assert "the fit is poor (flight.ulg: roll rate VAF 0.40" in _error_line(capsys)
+    assert not out.exists()
     assert main(["identify", str(path), "--base", "x500", "--out", str(out), "--force"]) == 0
+    from sim.vehicle_files import load_vehicle
+
     assert "POOR FIT" in out.read_text()
+    assert load_vehicle(out).provenance["poor_fit"] == ["flight.ulg: roll rate VAF 0.40 < 0.6"]
+
+
+def test_poor_fits_names_an_identified_axis_that_explains_little_and_a_weak_thrust_fit():
+    from types import SimpleNamespace as NS
+
+    from rcac_companion.identification import fits
+    from rcac_companion.identification.identify import MIN_THRUST_R2, poor_fits
+
+    good = NS(axis="pitch", poor=False, vaf=0.95)
+    bad = NS(axis="roll", poor=True, vaf=0.41)
+    sure = NS(relative=0.01)
+    thrust_ok = NS(r2=0.9, thrust_over_mass=sure, curve=None, drag_z_identified=True)
+    thrust_bad = NS(r2=MIN_THRUST_R2 / 2, thrust_over_mass=sure, curve=None,
+                    drag_z_identified=True)
+    log = NS(data=NS(source="/x/a.ulg"), rotation=NS(axes={"r": bad, "p": good}),
+             thrust=thrust_ok)
+    assert poor_fits([log]) == [f"a.ulg: roll rate VAF 0.41 < {fits.MIN_VAF}"]
+    log2 = NS(data=NS(source="/x/b.ulg"), rotation=NS(axes={"p": good}), thrust=thrust_bad)
+    assert poor_fits([log2]) == [f"b.ulg: specific force R2 {MIN_THRUST_R2 / 2:.2f} < "
+                                 f"{MIN_THRUST_R2}"]
+    log3 = NS(data=NS(source="/x/c.ulg"), rotation=None, thrust=thrust_ok)
+    assert poor_fits([log3]) == []
 
 
 def test_the_log_allocation_is_the_profiles(short_flight):

@@ -3,6 +3,7 @@
 (mixer and torque per unit), and the plant terms SIH needs (linear thrust, angular damping)."""
 
 import copy
+import dataclasses
 import math
 import re
 import tomllib
@@ -492,3 +493,17 @@ def test_angular_damping_decays_a_rate_as_exp_of_minus_kdw_over_j(axis):
     assert x[10 + axis] == pytest.approx(w0 * math.exp(-kdw / j * 1.0), rel=1e-9)
     others = [10 + a for a in range(3) if a != axis]
     np.testing.assert_allclose(x[others], 0.0, atol=1e-12)
+
+
+def test_a_provenance_table_is_kept_as_data_and_written_back(tmp_path):
+    from sim.vehicle_files import load_builtin, load_vehicle, write_vehicle
+
+    fitted = dataclasses.replace(load_builtin("x500"), name="mine", provenance={
+        "tool": "rcac-companion identify", "logs": ["a.ulg"],
+        "fields": {"inertia_kg_m2[0]": {"value": 0.02, "sigma": 0.001, "status": "identified"}}})
+    back = load_vehicle(write_vehicle(fitted, tmp_path / "mine.toml"))
+    assert back.provenance == fitted.provenance and back == fitted
+    (tmp_path / "bad.toml").write_text((tmp_path / "mine.toml").read_text().replace(
+        "[provenance]", "provenance = 3\n[provenance_x]"))
+    with pytest.raises(VehicleError, match="provenance"):
+        load_vehicle(tmp_path / "bad.toml")

@@ -21,6 +21,7 @@ the base's (not observable, and said so).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +41,7 @@ from rcac_companion.identification.profile import (
     build_profile,
     log_allocation,
     profile_toml,
+    provenance_table,
 )
 from sim.vehicle_profile import VehicleError, VehicleProfile
 
@@ -314,6 +316,12 @@ def identify_data(datas: list[IdentificationData], base: str | VehicleProfile | 
     header += [f"  {note}" for note in env.notes]
     if poor:
         header.insert(0, "POOR FIT, written with --force: " + "; ".join(poor))
+    profile = dataclasses.replace(profile, provenance=provenance_table(
+        header, fields, logs=[str(p) for p in paths],
+        windows_s={Path(lf.data.source).name: [list(w) for w in lf.rotation.grid.spans_s]
+                   for lf in logs},
+        base=base_how, mass_kg=mass, mass_from="--mass" if mass_kg is not None else "base",
+        environment=env.environment, poor_fit=poor or None, forced=bool(poor)))
     text = profile_toml(profile, header, fields)
     given = {"mass_kg": mass, "mass_from": "--mass" if mass_kg is not None else "base",
              "base": base_how}

@@ -1,5 +1,6 @@
 """The profile the fit writes: fitted ratios turned into a vehicle profile with the given mass
-and the base profile's geometry, and its provenance as the vehicle file's comments.
+and the base profile's geometry, and its provenance (the file's ``[provenance]`` table, and
+comments for a person).
 
 From the ratios (:mod:`.fits`) and the mass m (given):
 
@@ -11,10 +12,9 @@ From the ratios (:mod:`.fits`) and the mass m (given):
     T_up = T_down = T                       one motor time constant (up/down not told apart)
 
 A quadratic base keeps its top speed and takes ``k = F_max / w_max^2``. A field the log does
-not excite keeps the base's value and says so; the file's ``source`` and its comments carry
-what was fitted, from which logs and windows, with uncertainty and fit quality, and what was
-given. The vehicle format refuses unknown keys, so the provenance is comments (a
-``[provenance]`` table would need :mod:`sim.vehicle_files` to accept one).
+not excite keeps the base's value and says so; the file's ``source``, its ``[provenance]``
+table and its comments carry what was fitted, from which logs and windows, with uncertainty
+and fit quality, and what was given.
 """
 
 from __future__ import annotations
@@ -176,9 +176,23 @@ def build_profile(base: VehicleProfile, name: str, mass_kg: float, mass_given: b
     return profile, fields
 
 
+def provenance_table(header: list[str], fields: list[FieldResult], **facts) -> dict:
+    """The profile's ``[provenance]`` table (plain TOML data): ``facts`` (logs, windows, what
+    was given, ...), the header lines, and per field its value, 1-sigma uncertainty (where
+    fitted), status and quality."""
+    table = {"tool": "rcac-companion identify", **{k: v for k, v in facts.items()
+                                                   if v is not None}}
+    table["notes"] = list(header)
+    table["fields"] = {f.key: {"value": f.value, "status": f.status, "quality": f.detail,
+                               **({"sigma": f.sigma} if f.sigma is not None else {})}
+                       for f in fields}
+    return table
+
+
 def profile_toml(profile: VehicleProfile, header: list[str], fields: list[FieldResult]) -> str:
-    """The vehicle file's text: the header (provenance) and one comment line per field as
-    comments, then the profile in :mod:`sim.vehicle_files`' format."""
+    """The vehicle file's text: the header and one comment line per field for a person, then
+    the profile in :mod:`sim.vehicle_files`' format, its ``[provenance]`` table included (the
+    same facts as data)."""
     lines = ["# rcac-companion vehicle file (format: sim/vehicle_files.py); SI units, body FRD, "
              "PX4 motor order", "# written by rcac-companion identify"]
     lines += [f"# {h}" for h in header]
