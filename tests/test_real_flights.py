@@ -269,3 +269,24 @@ def test_real_px4_ringing_predicted_and_explained(sih_predictions):
     base = load_real_flight(flights_or_skip() / "baseline_2.npz")
     assert not axis_margins("roll", base.parameters, SIH_QUADX,
                             ENVIRONMENTS["px4-gps"]).ringing
+
+
+def test_against_takes_the_environment_identify_chose_for_the_profile(tmp_path, capsys):
+    """A profile whose provenance (written by identify) names px4-gps is predicted in px4-gps
+    without --environment, and says so; --environment still overrides it."""
+    import dataclasses
+
+    from sim.vehicle_files import write_vehicle
+    from sim.vehicles import SIH_QUADX
+
+    flight = FLIGHTS.parent / "fly" / "baseline.mcap"
+    if not flight.is_file():
+        pytest.skip(f"{flight} not present (the shared data is beside the checkout only)")
+    mine = write_vehicle(dataclasses.replace(SIH_QUADX, name="mine", provenance={
+        "tool": "rcac-companion identify", "environment": "px4-gps"}), tmp_path / "mine.toml")
+    for extra, expected in (([], "px4-gps"), (["--environment", "default"], "default")):
+        assert main(["validate", "--against", str(flight), "--vehicle", str(mine), "--seeds",
+                     "1", "--json", *extra]) == 0
+        out = capsys.readouterr()
+        assert json.loads(out.out)["environment"] == expected
+        assert ("the one identify chose for mine" in out.err) is (not extra)

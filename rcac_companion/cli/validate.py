@@ -91,9 +91,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      help="with --against: the environment's estimator error drawn per seed "
                      "(default), or each flight's own (estimate minus the simulator's truth, "
                      "when the log has it)")
-    val.add_argument("--environment", default="default", metavar="NAME",
-                     help="sensors, estimator and delays of the target: default, or px4-gps "
-                     "(PX4's EKF with GPS, as calibrated on real PX4 SITL flights)")
+    val.add_argument("--environment", default=None, metavar="NAME",
+                     help="with --against: sensors, estimator and delays of the target: "
+                     "default, or px4-gps (PX4's EKF with GPS, as calibrated on real PX4 SITL "
+                     "flights); without it the one `identify` chose for --vehicle's profile, "
+                     "else default")
     val.add_argument("--record", type=path_type, default=None, metavar="DIR",
                      help="record every simulated flight to DIR/CONTROLLER-seedN.mcap, as fly "
                      "records its flights (for replay and report)")
@@ -203,6 +205,22 @@ def target_environment(args: argparse.Namespace, vehicle):
         check_delay(args.delay, 1.0 / env.physics_hz, args.target)
     return env, fly
 
+def against_environment(asked: str | None, vehicle) -> str:
+    """The environment to predict real flights in: ``asked``, else the one ``identify`` chose
+    for this profile (its ``[provenance]``: from the log's own estimator accuracy and delays;
+    said on stderr), else ``default``."""
+    from sim.environment import ENVIRONMENTS
+
+    if asked is not None:
+        return asked
+    chosen = vehicle.provenance.get("environment")
+    if isinstance(chosen, str) and chosen in ENVIRONMENTS:
+        print(f"environment {chosen}: the one identify chose for {vehicle.name} (its "
+              "provenance); --environment overrides it", file=sys.stderr)
+        return chosen
+    return "default"
+
+
 def _validate_against(args: argparse.Namespace) -> int:
     """``validate --against``: each real flight's mission and start found (the app's
     recordings carry them; a ULog's setpoints are fitted to ``--mission``, or to each
@@ -214,6 +232,7 @@ def _validate_against(args: argparse.Namespace) -> int:
     vehicle = vehicle_profile(args.vehicle)
     if vehicle.rotors is None:
         raise RcacError(f"vehicle {vehicle.name!r} has no rotor data for the target plant")
+    args.environment = against_environment(args.environment, vehicle)
     env = environment_named(args.environment)
     mission = load_mission(args.mission) if args.mission is not None else None
     for path in args.against:
