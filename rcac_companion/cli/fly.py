@@ -60,6 +60,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      help="setpoint rate (default 50 Hz, in [1, 200])")
     fly.add_argument("--max-error", type=positive_number, default=2.0, metavar="M",
                      help="abort when the tracking error exceeds this (default 2 m)")
+    fly.add_argument("--max-tilt", type=number_type(float, 0.0, True, "a number",
+                                                    "a non-negative number", 89.0, " deg"),
+                     default=35.0, metavar="DEG",
+                     help="abort when the attitude tilts more than this (default 35 deg; 0: "
+                     "off); a mission needing within 10 deg of it is refused before take-off")
+    fly.add_argument("--no-ringing-abort", action="store_true",
+                     help="only say when the attitude rings (window std, rate RMS and swings "
+                     "of roll or pitch past their limits, or the tilt limit), do not abort; "
+                     "by default ringing aborts: the backed-up gains are put back in the air "
+                     "(verified), then Hold and land")
     fly.add_argument("--geofence", type=geofence_type, default=(30.0, 20.0), metavar="R,H",
                      help="abort outside this cylinder about home: radius, height [m] "
                      "(default 30,20); a mission that leaves it is refused before take-off")
@@ -88,6 +98,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from rcac_companion.flight.connection import parse_connection_url
     from rcac_companion.flight.display import print_flight_summary
     from rcac_companion.flight.offboard_flight import FlightPlan, Geofence
+    from rcac_companion.flight.ringing import RingingLimits
     from rcac_companion.flight.session import FlyRequest, flight_stem, fly_session
     from rcac_companion.missions import load_mission
     from rcac_companion.paths import logs_dir
@@ -126,7 +137,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
                      allow_out_of_range=args.allow_out_of_range,
                      link_loss=args.link_loss, health_timeout_s=args.health_timeout,
                      connect_timeout_s=args.connect_timeout,
-                     sim_args=["--seed", str(args.seed)], say=say)
+                     sim_args=["--seed", str(args.seed)], say=say,
+                     ringing=RingingLimits(max_tilt_deg=args.max_tilt,
+                                           abort=not args.no_ringing_abort))
     summary = run_async(fly_session(req))
     if args.json:
         print(json.dumps(json_safe(summary), indent=2))

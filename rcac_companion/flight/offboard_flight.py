@@ -24,11 +24,13 @@ gaps, the simulated vehicle's reports, the scored seconds affected) is measured 
 
 Aborts, checked at every setpoint and while waiting: the link (no position estimate for
 ``link_timeout_s`` of flight time, or MAVSDK reports it lost), the geofence (estimate farther
-from home than the fence), the tracking error (above ``max_error_m``), and a stop request
-(Ctrl-C, SIGTERM). With a live link an abort leaves offboard for Hold at once, then lands and
-waits for the disarm: the vehicle is never left in offboard without a stream. Without a link
-the stream stops and PX4's own failsafes take over (offboard loss, then data link loss); the
-flight ends with that said.
+from home than the fence), the tracking error (above ``max_error_m``), ringing (the attitude
+watched from offboard on: :mod:`rcac_companion.flight.ringing`), and a stop request (Ctrl-C,
+SIGTERM). With a live link an abort leaves offboard for Hold at once, then lands and waits
+for the disarm: the vehicle is never left in offboard without a stream; after ringing, the
+backed-up gains are put back on the vehicle in Hold (verified) before the landing. Without a
+link the stream stops and PX4's own failsafes take over (offboard loss, then data link loss);
+the flight ends with that said.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ import numpy as np
 
 from rcac_companion.errors import RcacError
 from rcac_companion.flight.flight_timing import FlightTiming
+from rcac_companion.flight.ringing import RingingLimits, RingingWatch, roll_pitch
 from rcac_companion.missions import Mission, TrajectoryKind, reference_python
 
 MIN_LINK_TIMEOUT_WALL_S = 0.5  # a faster-than-real-time simulator still gets this much
@@ -63,6 +66,9 @@ STALE_WALL_S = 0.5
 DEAD_WALL_S = 2.0
 RATE_WINDOW_WALL_S = 0.5  # the timestamps' rate is measured over this much wall time
 MIN_SLEEP_WALL_S = 0.0002
+RESTORE_TIMEOUT_WALL_S = 60.0  # the gains put back after ringing, in Hold [wall s]
+RESTORE_CALM_S = 5.0  # then at most this long in Hold for the attitude to calm [flight s]
+DEFAULT_RINGING = RingingLimits()
 
 
 class FlightAbort(RcacError):
@@ -213,6 +219,8 @@ class FlightOutcome:
     setpoints_sent: int = 0
     stats: dict | None = None
     timing: dict | None = None
+    ringing: dict | None = None
+    restored_in_air: list | None = None
 
 
 class FlightClock:
@@ -399,10 +407,14 @@ class OffboardFlight:
             ``tracking_error``, ``flight_mode``, ``event``), each optional.
         stop: set to abort (Ctrl-C, SIGTERM).
         display: called with ``(phase, t_s, error_m or None)`` now and then.
+        ringing: the attitude watch's limits (None: no watch).
+        restore_gains: after a ringing abort, in Hold: an async function that puts the
+            backed-up gains back (verified) and returns ``(values, names left changed)``.
     """
 
     def __init__(self, autopilot, plan: FlightPlan, observers=(), stop: asyncio.Event | None
-                 = None, display: Callable | None = None) -> None:
+                 = None, display: Callable | None = None,
+                 ringing: RingingLimits | None = DEFAULT_RINGING, restore_gains=None) -> None:
         self.ap, self.plan = autopilot, plan
         self.observers = list(observers)
         self.stop_event = stop or asyncio.Event()
@@ -420,6 +432,10 @@ class OffboardFlight:
         self.clock = FlightClock(plan.speed_factor, on_timestamp=self.timing.vehicle_time)
         self.tel = _Telemetry(autopilot, self.clock, self._on_state, self._on_mode,
                               self._on_text)
+        self.watch = RingingWatch(ringing) if ringing is not None else None
+        self.restore_gains = restore_gains
+        self.rang = None  # the watch's verdict, once said
+        self.restored_in_air: list | None = None
 
     # -------------------------------------------------------------- time and notes
     def now(self) -> float:
@@ -453,6 +469,9 @@ class OffboardFlight:
         s.velocity.append(vel.tolist())
         s.yaw.append(yaw)
         self._notify("state", t, pos, vel, q, self.tel.rates)
+        if self.watch is not None and self.phase in ("transfer", "mission"):
+            self.watch.start(t)
+            self.watch.feed(t, *roll_pitch(*q), *self.tel.rates[:2])
         if self.mission_t0 is not None and self.phase == "mission":
             tm = t - self.mission_t0
             ref, _ = self.plan.reference(tm)
@@ -497,6 +516,12 @@ class OffboardFlight:
             if err > self.plan.max_error_m:
                 raise FlightAbort(f"tracking error {err:.2f} m above the limit "
                                   f"{self.plan.max_error_m:g} m")
+        if self.watch is not None and self.watch.verdict is not None and self.rang is None:
+            self.rang = self.watch.verdict
+            if self.watch.limits.abort:
+                raise FlightAbort(f"ringing: {self.rang.describe()}")
+            self.event("warning", f"ringing (not aborted: --no-ringing-abort): "
+                       f"{self.rang.describe()}")
 
     async def _wait(self, condition: Callable[[], bool], timeout_s: float, what: str,
                     check: bool = True) -> None:
@@ -628,6 +653,8 @@ class OffboardFlight:
             self.display(self.phase, self.now(), self._error())
 
     async def _hold_at(self, p: np.ndarray, seconds: float) -> None:
+        if self.watch is not None:
+            self.watch.baseline_from(self.now())
         async for _ in self._ticks(seconds):
             self._send(p, np.zeros(3), self.plan.mission.yaw_rad)
             self.display(self.phase, self.now(), self._error())
@@ -689,6 +716,8 @@ class OffboardFlight:
         try:
             await asyncio.wait_for(ap.action.hold(), 5.0)
             await self._offboard_stop()
+            if self.rang is not None and self.watch.limits.abort and self.tel.in_air:
+                await self._restore_in_air()
             if self.tel.in_air:
                 await asyncio.wait_for(ap.action.land(), 5.0)
                 self.event("info", "abort: landing")
@@ -699,6 +728,36 @@ class OffboardFlight:
             self.event("error", f"after the abort: {exc.reason}")
         except Exception as exc:  # noqa: BLE001 - say it, the vehicle is in Hold or Land
             self.event("error", f"after the abort: {type(exc).__name__}: {exc}")
+
+    async def _restore_in_air(self) -> None:
+        """After a ringing abort, in Hold: the backed-up gains back on the vehicle (each
+        read back), then up to RESTORE_CALM_S for the attitude to calm before the landing."""
+        if self.restore_gains is None:
+            self.event("error", "ringing: no backup to put back; landing with the flown gains")
+            return
+        self.event("info", "ringing: putting the backed-up gains back in the air")
+        try:
+            values, left = await asyncio.wait_for(self.restore_gains(), RESTORE_TIMEOUT_WALL_S)
+        except Exception as exc:  # noqa: BLE001 - say it and land: the vehicle is in Hold
+            self.event("error", f"ringing: the gains could not be put back "
+                       f"({type(exc).__name__}: {exc}); landing with the flown gains")
+            return
+        self.restored_in_air = [n for n in values if n not in left]
+        self._notify("parameters", self.now(), "restored",
+                     {n: values[n] for n in self.restored_in_air})
+        if left:
+            self.event("error", f"ringing: could not put back {', '.join(left)} in the air")
+        else:
+            self.event("info", f"ringing: {len(values)} backed-up gains restored in the air "
+                       "(verified)")
+        await self._wait_calm()
+
+    async def _wait_calm(self) -> None:
+        t_end = self.now() + RESTORE_CALM_S
+        while self.now() < t_end and self.tel.in_air and not self.watch.calm():
+            await self.sleep(0.05)
+        self.event("info", f"ringing: {'calm' if self.watch.calm() else 'not calm'} in Hold "
+                   f"(tilt max {self.watch.tilt_max_deg:.1f} deg over the flight); landing")
 
     def _outcome(self, reason: str | None, link_lost: bool) -> FlightOutcome:
         from rcac_companion.records.metrics import error_stats
@@ -719,4 +778,6 @@ class OffboardFlight:
             phase=self.phase, samples=self.samples, rms=rms, events=self.events,
             origin_ned_m=self.origin.tolist(), link_lost=link_lost,
             landed=not self.tel.in_air, disarmed=not self.tel.armed,
-            setpoints_sent=self.setpoints, stats=stats, timing=timing)
+            setpoints_sent=self.setpoints, stats=stats, timing=timing,
+            ringing=self.watch.report() if self.watch is not None else None,
+            restored_in_air=self.restored_in_air)

@@ -9,8 +9,8 @@ path; the position barely shows it. So the watch looks at the attitude itself.
 
 Input, on flight time [s]: roll and pitch [rad] (3-2-1 Euler angles of the attitude estimate,
 body FRD -> NED) and the body rates p, q [rad/s] (FRD), one sample per position estimate (the
-samples the recording stores in ``/samples/state``, so a recording replays to the same
-figures: :func:`watch_log`).
+samples the recording stores in ``/samples/state``: :func:`watch_samples` runs a watch over
+a recording's arrays).
 
 Two limits:
 
@@ -149,19 +149,30 @@ class RingingVerdict:
     def describe(self) -> str:
         """One line, with the figures."""
         if self.kind == "tilt":
-            return f"tilt {self.tilt_deg:.1f} deg above the limit {self.std_limit_deg:g} deg"
+            return (f"tilt {self.tilt_deg:.1f} deg above the limit {self.std_limit_deg:g} deg "
+                    "(--max-tilt)")
         base = ""
         if self.baseline is not None:
             b = self.baseline[self.axis]
-            base = f"; baseline {b[0]:.1f} deg, {b[1]:.2f} rad/s"
-        return (f"{self.axis} ringing at {self.frequency_hz:.1f} Hz: {self.axis} std "
-                f"{self.std_deg:.1f} deg (limit {self.std_limit_deg:.1f}), rate RMS "
+            base = f"; hold baseline {b[0]:.1f} deg, {b[1]:.2f} rad/s"
+        return (f"{self.axis} rings at {self.frequency_hz:.1f} Hz: {self.axis} std "
+                f"{self.std_deg:.1f} deg (limit {self.std_limit_deg:.1f}), {self.axis} rate RMS "
                 f"{self.rate_rms_rad_s:.2f} rad/s (limit {self.rate_limit_rad_s:.2f}), "
-                f"{self.swings} swings over {self.window_s:.1f} s; tilt max "
+                f"{self.swings} swings in {self.window_s:.1f} s; tilt max "
                 f"{self.tilt_max_deg:.1f} deg{base}")
 
     def as_json(self) -> dict:
         return asdict(self)
+
+
+def roll_pitch(w: float, x: float, y: float, z: float) -> tuple[float, float]:
+    """3-2-1 roll and pitch [rad] of a quaternion (w, x, y, z) body FRD -> NED (normalized
+    here), as :func:`rcac_companion.records.attitude.quaternion_to_euler321`."""
+    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - x * z))))
+    return roll, pitch
 
 
 def tilt_deg(roll_rad: float, pitch_rad: float) -> float:
@@ -365,3 +376,16 @@ def watch_samples(t_s: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray,
     for row in zip(t_s, roll_rad, pitch_rad, p_rad_s, q_rad_s, strict=True):
         watch.feed(*(float(v) for v in row))
     return watch
+
+
+def check_mission_tilt(reference, duration_s: float, limits: RingingLimits | None,
+                       name: str) -> float:
+    """Refuse, before take-off, a mission whose reference needs a tilt within TILT_MARGIN_DEG
+    of the tilt limit (:func:`mission_tilt_deg`); returns the tilt it needs [deg]."""
+    need = mission_tilt_deg(reference, duration_s)
+    if limits is not None and limits.max_tilt_deg > 0.0 and \
+            need > limits.max_tilt_deg - TILT_MARGIN_DEG:
+        raise RcacError(f"mission {name!r} needs {need:.1f} deg of tilt, less than "
+                        f"{TILT_MARGIN_DEG:g} deg under the tilt limit {limits.max_tilt_deg:g} "
+                        "deg: raise --max-tilt or slow the mission; refused before take-off")
+    return need

@@ -16,7 +16,9 @@
    than its speed factor, setpoint or telemetry gaps, the scored seconds affected) ends with
    a WARNING line, in the summary's ``timing`` and in the recording (``/timing``, metadata
    ``timing``, the line in ``/log``).
-6. Put back the flight parameters (always) and, with ``restore_after``, the gains.
+6. Put back the flight parameters (always) and, with ``restore_after``, the gains. A flight
+   that ended in the ringing abort (:mod:`rcac_companion.flight.ringing`) had its gains put
+   back in the air already, verified (``restored_in_air``), before the landing.
 
 Flight parameters, set for the flight only (backed up, uploaded and verified with the gains,
 restored after landing): MIS_TAKEOFF_ALT, the mission's start altitude (PX4's take-off
@@ -50,6 +52,7 @@ from rcac_companion.flight.parameters import (
     mav_type,
     parameter_diff,
 )
+from rcac_companion.flight.ringing import RingingLimits, check_mission_tilt
 from sim.px4_parameters import GAIN_PARAMETERS, PX4_PARAMETERS, px4_defaults
 from sim.vehicle_profile import VehicleProfile
 
@@ -226,6 +229,7 @@ class FlyRequest:
     connect_timeout_s: float = 20.0
     sim_args: list[str] = field(default_factory=list)
     say: object = print
+    ringing: RingingLimits | None = field(default_factory=RingingLimits)
 
 
 def flight_stem(logs: Path, mission_name: str) -> Path:
@@ -290,6 +294,8 @@ async def fly_session(req: FlyRequest) -> dict:
 
     say = req.say
     req.plan.check_geofence()
+    check_mission_tilt(req.plan.reference, req.plan.duration_s, req.ringing,
+                       req.plan.mission.name)
     check_values(req.source, req.allow_out_of_range, say)
     for line in ringing_warnings(req.source, req.vehicle):
         say(line)
@@ -386,7 +392,13 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         live = _LiveAdapter(req.rerun, req.plan)
         observers.append(live)
     display = FlightDisplay(enabled=req.say is not None)
-    flight = OffboardFlight(ap, req.plan, observers, stop, display.update)
+
+    async def restore_gains():  # after ringing, in the air: the backup of what was flown
+        values = {n: backup[n] for n in req.source.values}
+        return values, await VehicleParameters(ap.param, types=req.source.types).restore(values)
+
+    flight = OffboardFlight(ap, req.plan, observers, stop, display.update, req.ringing,
+                            restore_gains)
     flight_ref.append(flight)
     try:
         with display:
@@ -411,7 +423,7 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         path = recorder.close("completed" if outcome.result == "completed" else "aborted")
         summary["recording"] = str(path)
     for t, level, text in outcome.events:
-        if level in ("warning", "error") or text.startswith(("abort", "vehicle:")):
+        if level in ("warning", "error") or text.startswith(("abort", "vehicle:", "ringing")):
             req.say(f"  [{t:6.1f} s] {text}")
     if late:
         req.say(late)
@@ -503,6 +515,7 @@ def _outcome_json(o: FlightOutcome) -> dict:
         "landed": o.landed, "disarmed": o.disarmed, "link_lost": o.link_lost,
         "setpoints_sent": o.setpoints_sent, "origin_ned_m": o.origin_ned_m,
         "timing": o.timing,
+        "ringing": o.ringing, "restored_in_air": o.restored_in_air,
         "events": [{"t_s": round(t, 3), "level": lv, "text": tx} for t, lv, tx in o.events],
     }
 
