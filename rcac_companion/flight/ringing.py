@@ -78,8 +78,9 @@ class RingingLimits:
         std_floor_deg, std_ceiling_deg: bounds of the angle's standard-deviation limit [deg].
         rate_floor_rad_s, rate_ceiling_rad_s: bounds of the rate-RMS limit [rad/s].
         min_swings: rate sign changes in the window that make it an oscillation.
-        sustain: the rate RMS of the window's later half must be at least this fraction of
-            its earlier half's (a decaying transient, a step response, is not ringing).
+        sustain: the mean rate peak of the window's last two complete half-cycles must be at
+            least this fraction of its largest (:func:`sustain_ratio`: a decaying transient,
+            a step response, is not ringing).
         check_interval_s: the oscillation check runs this often [s, flight time].
         abort: end the flight on ringing (True), or only say so (False).
     """
@@ -181,6 +182,15 @@ def tilt_deg(roll_rad: float, pitch_rad: float) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
+def _sides(rate: np.ndarray, h: float) -> np.ndarray:
+    """The side of +-h each sample last passed (1, -1; 0 before the first)."""
+    side = np.where(rate > h, 1, np.where(rate < -h, -1, 0))
+    idx = np.maximum.accumulate(np.where(side != 0, np.arange(side.size), 0))
+    state = side[idx]
+    state[: int(np.argmax(side != 0)) if np.any(side != 0) else side.size] = 0
+    return state
+
+
 def swings(rate: np.ndarray, h: float) -> int:
     """Sign changes of ``rate`` past +-``h`` (a Schmitt trigger: values inside count as the
     last side passed)."""
@@ -189,17 +199,33 @@ def swings(rate: np.ndarray, h: float) -> int:
     return int(np.count_nonzero(np.diff(side))) if side.size > 1 else 0
 
 
+def sustain_ratio(rate: np.ndarray, h: float) -> float:
+    """How sustained an oscillation is: the mean peak |rate| of the last two complete
+    half-cycles (runs between swings past +-h) over the largest complete one's (1 for a
+    steady or growing oscillation, the decay over the window for a transient; 0 with
+    fewer than two complete half-cycles)."""
+    state = _sides(rate, h)
+    starts = np.flatnonzero(np.diff(state) != 0) + 1
+    if state.size and state[0] != 0:
+        starts = np.concatenate(([0], starts))
+    if starts.size < 3:
+        return 0.0
+    peaks = np.maximum.reduceat(np.abs(rate), starts)[:-1]  # the last one is not complete
+    peaks = peaks[state[starts[:-1]] != 0]
+    if peaks.size < 2:
+        return 0.0
+    return float(np.mean(peaks[-2:]) / np.max(peaks))
+
+
 def window_figures(angle_rad: np.ndarray, rate_rad_s: np.ndarray, h: float
                    ) -> tuple[float, float, int, float]:
-    """(std [deg], rate RMS about its mean [rad/s], swings past +-h, the later half's rate
-    RMS over the earlier half's) of one window (samples evenly spaced in time)."""
+    """(std [deg], rate RMS about its mean [rad/s], swings past +-h, :func:`sustain_ratio`)
+    of one window."""
     std = math.degrees(float(np.std(angle_rad)))
     r = rate_rad_s - float(np.mean(rate_rad_s))
-    half = r.size // 2
-    early = float(np.sqrt(np.mean(r[:half] ** 2))) if half else 0.0
-    late = float(np.sqrt(np.mean(r[half:] ** 2)))
-    ratio = late / early if early > 0.0 else math.inf
-    return std, float(np.sqrt(np.mean(r * r))), swings(r, h), ratio
+    if not math.isfinite(h):
+        return std, float(np.sqrt(np.mean(r * r))), 0, 0.0
+    return std, float(np.sqrt(np.mean(r * r))), swings(r, h), sustain_ratio(r, h)
 
 
 class RingingWatch:
