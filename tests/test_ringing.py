@@ -261,3 +261,166 @@ def test_max_tilt_option_is_checked(capsys):
 
     assert main(["fly", "helix", "--max-tilt", "95"]) != 0
     assert "argument --max-tilt: must be at most 89 deg, got '95'" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ on the simulated vehicle
+SPEED = 10.0  # as tests/test_flight.py
+TC_FACTOR, J_FACTOR = 5.5, 1.2  # the slow vehicle: motors 5.5x slower, 1.2x the inertia
+
+
+@pytest.fixture(scope="module")
+def slow_vehicle_file(tmp_path_factory):
+    """A vehicle file: the x500 with motors 5.5 times slower than the mapping's profile
+    assumes (12.5 / 25 ms -> 69 / 138 ms) and 1.2 times its inertia; PX4's airframe as the
+    x500's (the vehicle's own PX4 cannot tell)."""
+    import dataclasses
+
+    from sim.vehicle_files import write_vehicle
+    from sim.vehicles import X500
+
+    r = X500.rotors
+    slow = dataclasses.replace(
+        X500, name="x500-slow-motors",
+        source=f"the x500 with motor time constants x{TC_FACTOR:g} and inertia x{J_FACTOR:g}: "
+        "a vehicle the learned gains were not mapped for (tests/test_ringing.py)",
+        inertia_kg_m2=tuple(J_FACTOR * j for j in X500.inertia_kg_m2),
+        rotors=dataclasses.replace(r, time_constant_up_s=TC_FACTOR * r.time_constant_up_s,
+                                   time_constant_down_s=TC_FACTOR * r.time_constant_down_s))
+    return write_vehicle(slow, tmp_path_factory.mktemp("vehicles") / "x500-slow-motors.toml")
+
+
+@pytest.fixture(scope="module")
+def helix_gains(tmp_path_factory):
+    from conftest import learning_run
+    from rcac_companion.gains import GainSet, save_gains
+
+    return save_gains(GainSet(learning_run("helix").gains),
+                      tmp_path_factory.mktemp("gains") / "helix.toml")
+
+
+def fly_slow(vehicle_file, args, tmp_path, seed=0):
+    """``fly helix ARGS --connect`` the slow vehicle (mapped for the default x500 profile);
+    (code, summary, stderr, vehicle-side parameter changes, vehicle state after)."""
+    from test_flight import fly
+
+    from sim.vehicle_files import load_vehicle
+    from sim_helpers import api_url, running_vehicle
+
+    changes = []
+    with running_vehicle(vehicle=load_vehicle(vehicle_file), speed_factor=SPEED, boot_s=0.5,
+                         seed=seed) as v:
+        original = v.params.on_change
+
+        def spy(name, value):  # the vehicle's own record: when, landed or not, in what mode
+            changes.append((v.time_s, v.commander.s.landed, v.commander.s.mode, name, value))
+            original(name, value)
+
+        v.params.on_change = spy
+        code, doc, err = fly(["helix", *args, "--connect", api_url(v), "--speed-factor",
+                              str(SPEED), "--duration", "30"], tmp_path)
+        after = {"table": dict(v.table.values), "armed": v.commander.s.armed,
+                 "landed": v.commander.s.landed}
+    assert doc is not None, err[-3000:]
+    return code, doc, err, changes, after
+
+
+def mission_attitude(recording, mission_t0, seconds):
+    """Roll and pitch std [deg] and tilt max over mission time [0, seconds) of a recording."""
+    from pathlib import Path
+
+    from rcac_companion.records.read_log import read_flight_log
+
+    log = read_flight_log(Path(recording))
+    a = log.attitude
+    k = (a.t >= mission_t0) & (a.t < mission_t0 + seconds)
+    ang = np.degrees(a.value[k, :2])
+    tilt = np.degrees(np.arccos(np.cos(a.value[k, 0]) * np.cos(a.value[k, 1])))
+    return float(ang[:, 0].std()), float(ang[:, 1].std()), float(tilt.max()), log
+
+
+@pytest.mark.slow
+def test_learned_gains_on_slower_motors_end_in_the_ringing_abort_gains_put_back_in_the_air(
+        slow_vehicle_file, helix_gains, tmp_path):
+    from sim.px4_commander import Mode
+    from sim.px4_parameters import px4_defaults
+
+    code, doc, err, changes, after = fly_slow(
+        slow_vehicle_file, ["--gains", str(helix_gains), "--clamp"], tmp_path)
+    # not "completed": the ringing abort, with the figures
+    assert code != 0 and doc["result"] == "aborted", (doc["result"], doc["reason"])
+    assert doc["reason"].startswith("ringing: ") and " rings at " in doc["reason"], doc["reason"]
+    assert err.strip().splitlines()[-1] == f"rcac-companion: error: flight aborted: {doc['reason']}"
+    v = doc["ringing"]["verdict"]
+    assert v["kind"] == "oscillation" and v["axis"] in ("roll", "pitch")
+    assert v["std_deg"] >= v["std_limit_deg"] >= 6.0 and v["rate_rms_rad_s"] >= v[
+        "rate_limit_rad_s"] >= 0.6 and v["swings"] >= 5
+    assert 0.6 <= v["frequency_hz"] <= 1.5  # the attitude loop's crossover, as loop_margins
+    assert v["window_s"] == pytest.approx(4.0, abs=0.1) and doc["ringing"]["baseline"]
+    # caught early: well inside the mission, before the tilt grows to the tens of degrees
+    # the same flight reaches without the abort (the next test)
+    assert v["t_s"] - doc["timing"]["mission_t0_s"] < 20.0 and v["tilt_max_deg"] < 35.0
+    # the gains put back on the vehicle in the air, in Hold, each read back; then landed
+    from sim.vehicles import X500
+
+    defaults = px4_defaults(X500.px4_airframe)  # what the backup read before the upload
+    gains = sorted(set(doc["uploaded"]) - {"MIS_TAKEOFF_ALT", "NAV_DLL_ACT"})
+    assert sorted(doc["restored_in_air"]) == gains  # every gain flown, no --restore-after
+    for name in gains:  # read from the vehicle itself: PX4's defaults again
+        assert after["table"][name] == pytest.approx(defaults[name], rel=1e-6), name
+    changed = {n for n in gains if doc["uploaded"][n] != pytest.approx(defaults[n], rel=1e-6)}
+    assert len(changed) >= 10
+    back = [c for c in changes if c[3] in changed and c[4] == pytest.approx(defaults[c[3]],
+                                                                            rel=1e-6)]
+    assert {c[3] for c in back} == changed  # each written back once the flight rang ...
+    assert all(not landed and mode is Mode.HOLD for _, landed, mode, _, _ in back), back
+    texts = [e["text"] for e in doc["events"]]
+    i_restored = next(i for i, t in enumerate(texts) if "restored in the air (verified)" in t)
+    i_landing = next(i for i, t in enumerate(texts) if t == "abort: landing")
+    assert i_restored < i_landing and "ringing: calm in Hold" in " ".join(texts)
+    assert doc["landed"] and doc["disarmed"] and after["landed"] and not after["armed"]
+    # the flight's own parameters were put back after landing, as always
+    assert after["table"]["NAV_DLL_ACT"] == 0 and after["table"]["MIS_TAKEOFF_ALT"] == 2.5
+    # in the recording: the abort with its figures, and the restored set, in the air
+    _, _, _, log = mission_attitude(doc["recording"], doc["timing"]["mission_t0_s"], 1.0)
+    assert any(lv == "error" and tx == f"abort: {doc['reason']}" for _, lv, tx in log.events)
+    [(t_restored, _, values)] = [s for s in log.parameter_sets if s[1] == "restored"]
+    assert sorted(values) == sorted(doc["restored_in_air"])
+    assert any(a < t_restored < b for a, b in log.airborne_intervals), log.airborne_intervals
+
+
+@pytest.mark.slow
+def test_without_the_abort_the_same_flight_rings_through_to_completed_as_on_real_px4(
+        slow_vehicle_file, helix_gains, tmp_path):
+    """The real report, reproduced: the tracking error stays small while the attitude rings
+    by tens of degrees; the watch says so (a warning, the figures in --json). (Its peaks come
+    near the default --max-error of 2 m here: 2.00-2.06 m in two flights of five, so the
+    limit is raised; the real flight stayed under it.)"""
+    code, doc, err, _, after = fly_slow(
+        slow_vehicle_file, ["--gains", str(helix_gains), "--clamp", "--no-ringing-abort",
+                            "--max-error", "5"], tmp_path)
+    assert code == 0 and doc["result"] == "completed", (doc["reason"], err[-2000:])
+    roll_std, pitch_std, tilt_max, _ = mission_attitude(
+        doc["recording"], doc["timing"]["mission_t0_s"] + 10.0, 20.0)
+    assert roll_std > 15.0 and pitch_std > 10.0 and tilt_max > 40.0, (roll_std, pitch_std,
+                                                                       tilt_max)
+    assert doc["ringing"]["verdict"]["kind"] == "oscillation" and doc["restored_in_air"] is None
+    assert "ringing (not aborted: --no-ringing-abort)" in err
+    assert doc["rms"]["horizontal"] < 0.5  # what --max-error and the score see
+    (tmp_path / "unwatched.json").write_text(  # the figures docs/flight.md quotes
+        f'{{"roll_std": {roll_std}, "pitch_std": {pitch_std}, "tilt_max": {tilt_max}}}')
+
+
+@pytest.mark.slow
+def test_px4_defaults_on_the_same_vehicle_complete_without_a_false_abort(slow_vehicle_file,
+                                                                         tmp_path):
+    code, doc, err, _, after = fly_slow(slow_vehicle_file, ["--params", "baseline"], tmp_path,
+                                        seed=1)
+    assert code == 0 and doc["result"] == "completed", (doc["reason"], err[-2000:])
+    rep = doc["ringing"]
+    assert rep["verdict"] is None and rep["tilt_max_deg"] < 10.0, rep
+    for axis in ("roll", "pitch"):  # calm: far under the limits
+        assert rep["worst_window"][axis]["std_deg"] < 0.5 * rep["limits_now"][axis]["std_deg"]
+    roll_std, _, _, _ = mission_attitude(doc["recording"], doc["timing"]["mission_t0_s"]
+                                         + 10.0, 20.0)
+    assert roll_std < 2.0
+    assert doc["landed"] and doc["disarmed"] and not after["armed"]

@@ -342,9 +342,11 @@ class RingingWatch:
         return None if record_only else self.verdict
 
     # ------------------------------------------------------------------ output
-    def calm(self, seconds: float = 1.0, max_tilt_deg: float = 15.0) -> bool:
-        """Whether the last ``seconds`` of samples are calm: tilt under ``max_tilt_deg`` and
-        both rates' RMS under the floor (used after an abort, before landing)."""
+    def calm(self, seconds: float = 1.0, max_tilt_deg: float = 10.0) -> bool:
+        """Whether the last ``seconds`` of samples are calm enough to land: tilt under
+        ``max_tilt_deg`` and both angles' std under the floor (used after an abort; the
+        rates are not asked: PX4's defaults on a vehicle with slow motors kept a small fast
+        roll oscillation, 1 rad/s at under 7 deg of tilt, for seconds after the restore)."""
         if self.last_t is None:
             return False
         rows = [s for s in self._win if s[0] > self.last_t - seconds]
@@ -353,8 +355,7 @@ class RingingWatch:
         w = np.asarray(rows)
         if max(tilt_deg(r, p) for r, p in w[:, 1:3]) >= max_tilt_deg:
             return False
-        rms = np.sqrt(np.mean(w[:, 3:5] ** 2, axis=0))
-        return bool(np.all(rms < self.limits.rate_floor_rad_s))
+        return bool(np.all(np.degrees(np.std(w[:, 1:3], axis=0)) < self.limits.std_floor_deg))
 
     def report(self) -> dict:
         """The watch's figures (the ``ringing`` of ``fly --json``)."""
