@@ -407,14 +407,13 @@ class OffboardFlight:
             ``tracking_error``, ``flight_mode``, ``event``), each optional.
         stop: set to abort (Ctrl-C, SIGTERM).
         display: called with ``(phase, t_s, error_m or None)`` now and then.
-        ringing: the attitude watch's limits (None: no watch).
-        restore_gains: after a ringing abort, in Hold: an async function that puts the
-            backed-up gains back (verified) and returns ``(values, names left changed)``.
+
+    The attitude is watched with the default :class:`RingingLimits` unless
+    :meth:`watch_attitude` says otherwise.
     """
 
     def __init__(self, autopilot, plan: FlightPlan, observers=(), stop: asyncio.Event | None
-                 = None, display: Callable | None = None,
-                 ringing: RingingLimits | None = DEFAULT_RINGING, restore_gains=None) -> None:
+                 = None, display: Callable | None = None) -> None:
         self.ap, self.plan = autopilot, plan
         self.observers = list(observers)
         self.stop_event = stop or asyncio.Event()
@@ -432,10 +431,16 @@ class OffboardFlight:
         self.clock = FlightClock(plan.speed_factor, on_timestamp=self.timing.vehicle_time)
         self.tel = _Telemetry(autopilot, self.clock, self._on_state, self._on_mode,
                               self._on_text)
-        self.watch = RingingWatch(ringing) if ringing is not None else None
-        self.restore_gains = restore_gains
+        self.watch_attitude(DEFAULT_RINGING)
         self.rang = None  # the watch's verdict, once said
         self.restored_in_air: list | None = None
+
+    def watch_attitude(self, limits: RingingLimits | None, restore_gains=None) -> None:
+        """The ringing watch's limits (None: no watch) and, for after a ringing abort, in
+        Hold: ``restore_gains``, an async function that puts the backed-up gains back on the
+        vehicle (each read back) and returns ``(values, names left changed)``."""
+        self.watch = RingingWatch(limits) if limits is not None else None
+        self.restore_gains = restore_gains
 
     # -------------------------------------------------------------- time and notes
     def now(self) -> float:

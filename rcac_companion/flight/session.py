@@ -225,11 +225,11 @@ class FlyRequest:
     restore_after: bool = False
     allow_out_of_range: bool = False
     link_loss: str = "land"
+    ringing: RingingLimits | None = field(default_factory=RingingLimits)  # None: not watched
     health_timeout_s: float = 90.0
     connect_timeout_s: float = 20.0
     sim_args: list[str] = field(default_factory=list)
     say: object = print
-    ringing: RingingLimits | None = field(default_factory=RingingLimits)
 
 
 def flight_stem(logs: Path, mission_name: str) -> Path:
@@ -392,14 +392,14 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         live = _LiveAdapter(req.rerun, req.plan)
         observers.append(live)
     display = FlightDisplay(enabled=req.say is not None)
+    flight = OffboardFlight(ap, req.plan, observers, stop, display.update)
+    flight_ref.append(flight)
 
     async def restore_gains():  # after ringing, in the air: the backup of what was flown
         values = {n: backup[n] for n in req.source.values}
         return values, await VehicleParameters(ap.param, types=req.source.types).restore(values)
 
-    flight = OffboardFlight(ap, req.plan, observers, stop, display.update, req.ringing,
-                            restore_gains)
-    flight_ref.append(flight)
+    flight.watch_attitude(req.ringing, restore_gains)
     try:
         with display:
             outcome = await flight.run()
