@@ -53,7 +53,6 @@ error's own abort), vibration above the sample rate's Nyquist frequency (25 Hz a
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -223,9 +222,10 @@ def window_figures(angle_rad: np.ndarray, rate_rad_s: np.ndarray, h: float
     of one window."""
     std = math.degrees(float(np.std(angle_rad)))
     r = rate_rad_s - float(np.mean(rate_rad_s))
+    rms = math.sqrt(float(np.dot(r, r)) / r.size)
     if not math.isfinite(h):
-        return std, float(np.sqrt(np.mean(r * r))), 0, 0.0
-    return std, float(np.sqrt(np.mean(r * r))), swings(r, h), sustain_ratio(r, h)
+        return std, rms, 0, 0.0
+    return std, rms, swings(r, h), sustain_ratio(r, h)
 
 
 class RingingWatch:
@@ -243,7 +243,8 @@ class RingingWatch:
         self._baseline_t0: float | None = None
         self.baseline: dict | None = None
         self._base: list[tuple[float, float, float, float]] = []
-        self._win: deque[tuple[float, float, float, float, float]] = deque()
+        self._buf = np.empty((1024, 5))  # rows t, roll, pitch, p, q; the window is [_lo, _n)
+        self._lo = self._n = 0
         self._next_check = -math.inf
         self.tilt_max_deg = 0.0
         self.samples = 0
@@ -285,9 +286,7 @@ class RingingWatch:
         lim = self.limits
         tilt = tilt_deg(roll_rad, pitch_rad)
         self.tilt_max_deg = max(self.tilt_max_deg, tilt)
-        self._win.append((t_s, roll_rad, pitch_rad, p_rad_s, q_rad_s))
-        while self._win and self._win[0][0] <= t_s - lim.window_s:
-            self._win.popleft()
+        self._append((t_s, roll_rad, pitch_rad, p_rad_s, q_rad_s), t_s - lim.window_s)
         self._take_baseline(t_s, roll_rad, pitch_rad, p_rad_s, q_rad_s)
         if self.verdict is not None:
             self._check(t_s, tilt, record_only=True)
@@ -297,6 +296,23 @@ class RingingWatch:
                                           0, 0.0, lim.max_tilt_deg, 0.0, 0.0, self.baseline)
             return self.verdict
         return self._check(t_s, tilt)
+
+    def _append(self, row: tuple, oldest_s: float) -> None:
+        if self._n == len(self._buf):  # full: move the window to the front (or grow)
+            keep = self._buf[self._lo:self._n].copy()
+            if len(keep) > len(self._buf) // 2:
+                self._buf = np.empty((2 * len(self._buf), 5))
+            self._buf[:len(keep)] = keep
+            self._lo, self._n = 0, len(keep)
+        self._buf[self._n] = row
+        self._n += 1
+        while self._buf[self._lo, 0] <= oldest_s:
+            self._lo += 1
+
+    @property
+    def window(self) -> np.ndarray:
+        """(k, 5) the samples of the window: t [s], roll, pitch [rad], p, q [rad/s]."""
+        return self._buf[self._lo:self._n]
 
     def _take_baseline(self, t_s, roll, pitch, p, q) -> None:
         t0 = self._baseline_t0
@@ -320,10 +336,10 @@ class RingingWatch:
         if t_s < self._next_check:
             return None
         self._next_check = t_s + lim.check_interval_s
-        span = self._win[-1][0] - self._win[0][0]
+        w = self.window
+        span = float(w[-1, 0] - w[0, 0])
         if span < FULL_WINDOW * lim.window_s:
             return None  # judged on whole windows only (a partial one is a transient's)
-        w = np.asarray(self._win)
         for i, axis in enumerate(AXES):
             std_lim, rate_lim = self.limit(axis)
             std, rms, n, ratio = window_figures(w[:, 1 + i], w[:, 3 + i], 0.5 * rate_lim)
@@ -349,10 +365,9 @@ class RingingWatch:
         roll oscillation, 1 rad/s at under 7 deg of tilt, for seconds after the restore)."""
         if self.last_t is None:
             return False
-        rows = [s for s in self._win if s[0] > self.last_t - seconds]
-        if len(rows) < 3:
+        w = self.window[self.window[:, 0] > self.last_t - seconds]
+        if len(w) < 3:
             return False
-        w = np.asarray(rows)
         if max(tilt_deg(r, p) for r, p in w[:, 1:3]) >= max_tilt_deg:
             return False
         return bool(np.all(np.degrees(np.std(w[:, 1:3], axis=0)) < self.limits.std_floor_deg))
