@@ -23,31 +23,40 @@ Two limits:
    the angle's standard deviation ``sigma`` [deg], the rate's RMS about its window mean
    ``rho`` [rad/s] and the number of swings ``n``: sign changes of the rate about its mean
    past +-h, with h half the rate limit (a Schmitt trigger: noise inside +-h counts
-   nothing). The axis rings when all three are at or above their limits:
+   nothing). The axis rings when all three are at or above their limits and the
+   oscillation is sustained:
 
        sigma >= clip(growth * sigma_baseline, std_floor_deg, std_ceiling_deg)
        rho   >= clip(growth * rho_baseline, rate_floor_rad_s, rate_ceiling_rad_s)
        n     >= min_swings
+       sustain_ratio >= sustain
 
    The baseline is the same two figures over ``baseline_s`` from :meth:`RingingWatch.
    baseline_from` (the flight calls it at the hold before the mission: the vehicle holding
    its start point, asked to do nothing); until the baseline is complete the ceilings
    apply. A calm vehicle's limits sit at the floors; a noisier one's are raised, never past
    the ceilings, so that a vehicle already ringing in its first seconds is still caught.
-   The three together tell ringing from a manoeuvre: a waypoint step swings the attitude
-   once or twice (n < min_swings); a slow large manoeuvre has little rate; vibration or
+   The three together, and ``sustain``, tell ringing from a manoeuvre: a waypoint step
+   swings the attitude once or twice (n < min_swings); a lightly damped transient swings
+   more but decays (the mean rate peak of the window's last two complete half-cycles under
+   ``sustain`` times its largest); a slow large manoeuvre has little rate; vibration or
    estimator noise has rate without angle. For a sinusoid of amplitude A [rad] at f [Hz],
    sigma = A / sqrt(2), rho = 2 pi f A / sqrt(2), n = 2 f window_s: the ringing frequency
    is reported as rho / (2 pi sigma).
 
 Detection time, closed form, for an oscillation of amplitude A [deg] at f [Hz] starting on a
 calm vehicle (the window then holds a fraction tau / window_s of it): the largest of
-``window_s * 2 (sigma_lim / A)^2`` (the angle), ``window_s * 2 (rho_lim / (2 pi f A'))^2``
-(the rate, A' in rad) and ``min_swings / (2 f)`` (the swings), plus up to ``check_interval_s``.
-With the defaults and a 3-Hz, 20-deg oscillation: 1.08 s (the angle's term).
+``window_s * 2 (sigma_lim / A)^2`` (the angle), ``window_s * 2 (rho_lim / B)^2`` (the rate,
+B = 2 pi f A in rad/s) and ``(acos(-h / B) + (min_swings - 1) pi) / (2 pi f)`` (the swings),
+plus up to ``check_interval_s``. With the defaults (a calm baseline: the floors) and a 3-Hz,
+20-deg oscillation: 0.75 s (the swings' term; the angle's is 0.72 s); at 9 deg, 3.56 s (the
+angle's). Oscillations are judged on whole windows only (95 % of ``window_s``): one present
+from the start is caught at 3.8 s.
 
-Not watched: yaw (it has no such loop problem in the reports), the position (the tracking
-error's own abort), vibration above the sample rate's Nyquist frequency (25 Hz at 50 Hz).
+Not watched: yaw (roll and pitch are what rang; the yaw error is in the tracking score), the
+position (the tracking error's own abort), vibration above the sample rate's Nyquist
+frequency (25 Hz at 50 Hz), a small fast ring under the floors (PX4's defaults with motors 6x
+slower than the x500's rang at 2.4 Hz with 5.4 deg std and 1.4 rad/s: let through).
 """
 
 from __future__ import annotations
