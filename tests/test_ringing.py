@@ -392,9 +392,9 @@ def test_learned_gains_on_slower_motors_end_in_the_ringing_abort_gains_put_back_
 def test_without_the_abort_the_same_flight_rings_through_to_completed_as_on_real_px4(
         slow_vehicle_file, helix_gains, tmp_path):
     """The real report, reproduced: the tracking error stays small while the attitude rings
-    by tens of degrees; the watch says so (a warning, the figures in --json). (Its peaks come
-    near the default --max-error of 2 m here: 2.00-2.06 m in two flights of five, so the
-    limit is raised; the real flight stayed under it.)"""
+    by tens of degrees; the watch says so (a warning, the figures in --json). (The peak 3-D
+    error comes near the default --max-error of 2 m on this vehicle, one flight here ended
+    on it at 2.00 m, so the limit is raised; the real flight stayed under it.)"""
     code, doc, err, _, after = fly_slow(
         slow_vehicle_file, ["--gains", str(helix_gains), "--clamp", "--no-ringing-abort",
                             "--max-error", "5"], tmp_path)
@@ -406,8 +406,6 @@ def test_without_the_abort_the_same_flight_rings_through_to_completed_as_on_real
     assert doc["ringing"]["verdict"]["kind"] == "oscillation" and doc["restored_in_air"] is None
     assert "ringing (not aborted: --no-ringing-abort)" in err
     assert doc["rms"]["horizontal"] < 0.5  # what --max-error and the score see
-    (tmp_path / "unwatched.json").write_text(  # the figures docs/flight.md quotes
-        f'{{"roll_std": {roll_std}, "pitch_std": {pitch_std}, "tilt_max": {tilt_max}}}')
 
 
 @pytest.mark.slow
