@@ -95,6 +95,9 @@ class SensorProfile:
         position_noise_m, velocity_noise_m_s: of the position/velocity estimate.
         attitude_noise_rad: per body axis, of the attitude estimate.
         gyro_noise_rad_s: per axis, of each gyro sample (vibration included).
+        accel_noise_m_s2: per axis, of each accelerometer sample [m/s^2] (vibration
+            included); the controller does not use the accelerometer, so this changes only
+            what the simulated vehicle reports (HIGHRES_IMU, its tick record), never a flight.
         gyro_cutoff_hz: second-order low-pass on the gyro, or None.
         delay_s: transport delay of all feedback [s].
         estimator: slow errors of the position and velocity estimate (none by default).
@@ -104,13 +107,14 @@ class SensorProfile:
     velocity_noise_m_s: float = 0.02
     attitude_noise_rad: float = 0.002
     gyro_noise_rad_s: float = 0.005
+    accel_noise_m_s2: float = 0.05
     gyro_cutoff_hz: float | None = 30.0
     delay_s: float = 0.010
     estimator: EstimatorError = field(default_factory=EstimatorError)
 
     def __post_init__(self) -> None:
         for name in ("position_noise_m", "velocity_noise_m_s", "attitude_noise_rad",
-                     "gyro_noise_rad_s", "delay_s"):
+                     "gyro_noise_rad_s", "accel_noise_m_s2", "delay_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"sensors: {name} must be >= 0, got {getattr(self, name)}")
         if self.gyro_cutoff_hz is not None and not self.gyro_cutoff_hz > 0.0:

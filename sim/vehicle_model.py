@@ -34,16 +34,61 @@ import numpy as np
 
 from sim.aot import kernel, njit
 from sim.environment import TargetEnvironment
-from sim.px4_autopilot import S_Q_SP, S_SIZE, S_THRUST, parameter_vector, px4_update
+from sim.px4_autopilot import (
+    S_Q_SP,
+    S_RATE_SP,
+    S_SIZE,
+    S_THRUST,
+    S_TORQUE,
+    parameter_vector,
+    px4_update,
+)
 from sim.px4_parameters import CONTROL_PARAMETERS
+from sim.rotations import quat_to_rotation
 from sim.sensors import N_ATT, N_GYRO, N_POS, N_VEL, SensorNoise, biquad, perturb_quaternion
-from sim.target_plant import P_WMIN, plant_parameters, plant_step, rotor_command, rotor_wrench
+from sim.target_plant import (
+    P_DLIN,
+    P_DQUAD,
+    P_G,
+    P_MASS,
+    P_WMIN,
+    plant_parameters,
+    plant_step,
+    rotor_command,
+    rotor_wrench,
+)
 from sim.vehicle_profile import VehicleProfile
 from sim.wind import WindStream
 
-# counters (int64): physics step k, rate tick, next noise row, ground contact steps
-C_STEP, C_TICK, C_NOISE, C_CONTACT = 0, 1, 2, 3
+# counters (int64): physics step k, rate tick, next noise row, ground contact steps, rows of
+# the tick record written in the last frame
+C_STEP, C_TICK, C_NOISE, C_CONTACT, C_REC = 0, 1, 2, 3, 4
 NOISE_BLOCK_TICKS = 5000
+
+TICK_BASE_COLUMNS = ("t_s", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z",
+                     "rate_x", "rate_y", "rate_z", "rate_sp_x", "rate_sp_y", "rate_sp_z",
+                     "torque_x", "torque_y", "torque_z", "thrust")
+"""The columns of :attr:`VehicleModel.tick_samples` before the motor commands ``u0..u{n-1}``
+(:func:`tick_columns`); :data:`TICK_COLUMNS` is the list of a quadrotor."""
+T_T, T_GYRO, T_ACC, T_RATE, T_RATE_SP, T_TORQUE, T_THRUST, T_U = 0, 1, 4, 7, 10, 13, 16, 17
+T_EXTRA = 4  # private columns after the motor commands: the attitude estimate q (w, x, y, z)
+
+
+def tick_columns(rotors: int) -> tuple[str, ...]:
+    """Names of the tick record's columns for a vehicle with ``rotors`` motors."""
+    return TICK_BASE_COLUMNS + tuple(f"u{i}" for i in range(rotors))
+
+
+TICK_COLUMNS = tick_columns(4)
+"""Columns of :attr:`VehicleModel.tick_samples` (a quadrotor; :func:`tick_columns` for
+others): ``t_s`` vehicle time of the rate-loop tick [s]; ``gyro_*`` the raw gyro [rad/s, body
+FRD] and ``acc_*`` the accelerometer's specific force [m/s^2, body FRD], both with the
+sensor noise the vehicle models, as the controller received them at that tick (they describe
+the body ``sensors.delay_s`` earlier: the feedback delay); ``rate_*`` the low-passed rates
+the rate controller used [rad/s]; ``rate_sp_*`` its setpoint [rad/s]; ``torque_*`` and
+``thrust`` the normalized torque and collective thrust asked of the allocation (PX4's
+units); ``u*`` the motor commands [0, 1] in PX4's motor order. Setpoints, torque, thrust and
+commands are 0 while the cascade does not run (disarmed, idling on the ground)."""
 
 
 @njit(cache=True)
@@ -66,24 +111,75 @@ def _ground_contact(x, ground_z, thrust_n, mass_kg, gravity):
 
 
 @njit(cache=True)
+def _record_tick(row, t, d, acc_nz, meas, mem, u, active, plant, rotor_xy, rotor_dir):
+    """One row of the tick record (the raw gyro is written by the caller): the specific force
+    of the delayed state ``d`` (rotor thrust and drag over the mass, or the ground's reaction
+    while standing) plus noise, and what the controller used and asked for."""
+    n_rot = rotor_dir.size
+    row[T_T] = t
+    rot = quat_to_rotation(d[6], d[7], d[8], d[9])
+    if d[16 + n_rot] > 0.5:  # standing: the ground holds the weight
+        g = plant[P_G]
+        fx, fy, fz = -g * rot[6], -g * rot[7], -g * rot[8]
+    else:
+        thrust = rotor_wrench(d, plant, rotor_xy, rotor_dir)[0]
+        an, ae, ad = d[3] - d[13 + n_rot], d[4] - d[14 + n_rot], d[5] - d[15 + n_rot]
+        bx = rot[0] * an + rot[3] * ae + rot[6] * ad
+        by = rot[1] * an + rot[4] * ae + rot[7] * ad
+        bz = rot[2] * an + rot[5] * ae + rot[8] * ad
+        speed = math.sqrt(bx * bx + by * by + bz * bz)
+        m = plant[P_MASS]
+        fx = (-plant[P_DLIN] * bx - plant[P_DQUAD] * speed * bx) / m
+        fy = (-plant[P_DLIN + 1] * by - plant[P_DQUAD + 1] * speed * by) / m
+        fz = (-plant[P_DLIN + 2] * bz - plant[P_DQUAD + 2] * speed * bz - thrust) / m
+    row[T_ACC] = fx + acc_nz[0]
+    row[T_ACC + 1] = fy + acc_nz[1]
+    row[T_ACC + 2] = fz + acc_nz[2]
+    for i in range(3):
+        row[T_RATE + i] = meas[10 + i]
+        row[T_RATE_SP + i] = mem[S_RATE_SP + i] if active else 0.0
+        row[T_TORQUE + i] = mem[S_TORQUE + i] if active else 0.0
+    row[T_THRUST] = mem[S_THRUST] if active else 0.0
+    for i in range(n_rot):
+        row[T_U + i] = u[i]
+    for i in range(4):
+        row[T_U + n_rot + i] = meas[6 + i]
+
+
+@njit(cache=True)
 def _advance(x, steps, h, rate_every, pos_every, att_every, delay, plant, rotor_xy, rotor_dir,
              wind, noise, gyro_coef, gyro_state, line, ref, position_valid, active, prm,
-             mixer, mem, u, w_cmd, meas, ground_z, glitch, counters, work):
+             mixer, mem, u, w_cmd, meas, ground_z, glitch, counters, work, record, samples,
+             acc_noise):
     """Advance ``steps`` physics steps with the setpoint ``ref`` = [pos (3), vel_ff (3), yaw]
-    held. ``wind`` holds one row per step; ``noise`` rows are used from ``counters[C_NOISE]``."""
+    held. ``wind`` holds one row per step; ``noise`` (and ``acc_noise``) rows are used from
+    ``counters[C_NOISE]``. With ``record``, every rate-loop tick writes a row of ``samples``
+    (:data:`TICK_COLUMNS`, then the attitude estimate), ``counters[C_REC]`` rows in all; the
+    delay ``line`` then also keeps the rotor states, the wind and the ground contact of each
+    step (columns 13.., for the accelerometer)."""
     n_rot = rotor_dir.size
+    counters[C_REC] = 0
     for s in range(steps):
         k = counters[C_STEP]
         for i in range(13):  # element by element: a row assignment compiles numba's
             line[k % (delay + 1), i] = x[i]  # shape-error formatting
+        if record:
+            for i in range(n_rot):
+                line[k % (delay + 1), 13 + i] = x[13 + i]
+            for i in range(3):
+                line[k % (delay + 1), 13 + n_rot + i] = wind[s, i]
+            resting = counters[C_CONTACT] > 0 or (k == 0 and x[2] >= ground_z)
+            line[k % (delay + 1), 16 + n_rot] = 1.0 if resting else 0.0
         if k % rate_every == 0:
             d = line[(k - delay) % (delay + 1)] if k >= delay else line[0]
             nz = noise[counters[C_NOISE]]
-            counters[C_NOISE] += 1
             for i in range(3):
                 meas[i] = d[i] + nz[N_POS + i]
                 meas[3 + i] = d[3 + i] + nz[N_VEL + i]
-                meas[10 + i] = biquad(gyro_coef, gyro_state, i, d[10 + i] + nz[N_GYRO + i])
+                raw = d[10 + i] + nz[N_GYRO + i]
+                meas[10 + i] = biquad(gyro_coef, gyro_state, i, raw)
+                if record:
+                    samples[counters[C_REC], T_GYRO + i] = raw
             t = k * h
             if glitch[0] <= t < glitch[1]:
                 for i in range(3):
@@ -104,6 +200,11 @@ def _advance(x, steps, h, rate_every, pos_every, att_every, delay, plant, rotor_
                 for i in range(n_rot):
                     u[i] = 0.0
                     w_cmd[i] = plant[P_WMIN]
+            if record:
+                _record_tick(samples[counters[C_REC]], t, d, acc_noise[counters[C_NOISE]],
+                             meas, mem, u, active, plant, rotor_xy, rotor_dir)
+                counters[C_REC] += 1
+            counters[C_NOISE] += 1
             counters[C_TICK] += 1
         plant_step(x, h, w_cmd, wind[s], plant, rotor_xy, rotor_dir, work)
         thrust = rotor_wrench(x, plant, rotor_xy, rotor_dir)[0]
@@ -131,7 +232,8 @@ def prepare_physics(vehicle: VehicleProfile, environment: TargetEnvironment | No
 
 advance_kernel = kernel(_advance, """void(f8[::1], i8, f8, i8, i8, i8, i8, f8[::1], f8[:,::1],
     f8[::1], f8[:,::1], f8[:,::1], f8[::1], f8[:,::1], f8[:,::1], f8[::1], f8[::1], b1, f8[::1],
-    f8[:,::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8[::1], i8[::1], f8[:,::1])""")
+    f8[:,::1], f8[::1], f8[::1], f8[::1], f8[::1], f8, f8[::1], i8[::1], f8[:,::1], b1,
+    f8[:,::1], f8[:,::1])""")
 """:func:`_advance`, precompiled at install (:mod:`sim.aot`)."""
 
 
@@ -187,7 +289,10 @@ class VehicleModel:
         self.x[6], self.x[9] = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
         self.x[13:] = self.plant[P_WMIN]
         delay = env.delay_steps
-        self.line = np.tile(self.x[:13], (delay + 1, 1))
+        # the delay line: the rigid body, then (kept only while recording) rotor states,
+        # wind and ground contact
+        self.line = np.zeros((delay + 1, 17 + r.count))
+        self.line[:, :13] = self.x[:13]
         self.gyro_state = np.zeros((3, 2))
         self.mem = np.zeros(S_SIZE)
         self.u = np.zeros(r.count)
@@ -196,12 +301,61 @@ class VehicleModel:
         self.ref = np.zeros(7)
         self.position_valid = np.ones(3)
         self.glitch = np.array([math.inf, math.inf, 0.0, 0.0, 0.0])
-        self.counters = np.zeros(4, dtype=np.int64)
+        self.counters = np.zeros(5, dtype=np.int64)
         self.work = np.empty((5, self.x.size))
         self.sensor_noise = SensorNoise(env.sensors, env.rate_loop_hz, self.rng)
         self.noise = self.sensor_noise.next(NOISE_BLOCK_TICKS)
+        # the accelerometer's noise: a generator of its own, so that the draws above (and so
+        # the flight) are those of a vehicle without an accelerometer, as validate's
+        self._acc_rng = np.random.default_rng([seed, 375])
+        self._acc_sigma = float(env.sensors.accel_noise_m_s2)
+        self.acc_noise = self._acc_draw(self.noise.shape[0])
+        self.columns = tick_columns(r.count)
+        """Names of :attr:`tick_samples`' columns (:data:`TICK_COLUMNS` for a quadrotor)."""
+        self._ticks_max = self.steps_per_frame // env.rate_every + 1
+        self._samples = np.zeros((1, len(self.columns) + T_EXTRA))
+        self._record = False
         self.prm = parameter_vector({})
         self.active = False
+
+    def _acc_draw(self, ticks: int) -> np.ndarray:
+        return self._acc_rng.standard_normal((ticks, 3)) * self._acc_sigma
+
+    # ------------------------------------------------------------------ tick record
+    @property
+    def record_ticks(self) -> bool:
+        """Record every rate-loop tick of each frame in :attr:`tick_samples` (off by default:
+        then the frame costs nothing more). It changes nothing of the flight."""
+        return self._record
+
+    @record_ticks.setter
+    def record_ticks(self, on: bool) -> None:
+        on = bool(on)
+        if on and not self._record:
+            self._samples = np.zeros((self._ticks_max, len(self.columns) + T_EXTRA))
+            self.counters[C_REC] = 0
+            # the delay line's accelerometer columns, as if they had been kept all along
+            # (no wind, resting if it stands on the ground now)
+            n = self.vehicle.rotors.count
+            self.line[:, 13:13 + n] = self.x[13:]
+            self.line[:, 13 + n:16 + n] = 0.0
+            self.line[:, 16 + n] = 1.0 if self.on_ground or self.x[2] >= self.ground_z_m else 0.0
+        elif not on:
+            self.counters[C_REC] = 0
+        self._record = on
+
+    @property
+    def tick_samples(self) -> np.ndarray:
+        """The rate-loop ticks of the last frame (a copy), shape (ticks in frame,
+        len(:attr:`columns`)); columns :data:`TICK_COLUMNS` (units there). Empty (0 rows)
+        unless :attr:`record_ticks` was on for that frame."""
+        return self._samples[:self.counters[C_REC], :len(self.columns)].copy()
+
+    @property
+    def tick_attitude(self) -> np.ndarray:
+        """The attitude estimate (w, x, y, z) the controller used at each tick of the last
+        recorded frame, shape (ticks, 4) (a copy)."""
+        return self._samples[:self.counters[C_REC], len(self.columns):].copy()
 
     # ------------------------------------------------------------------ inputs
     def set_parameters(self, values: dict[str, float]) -> None:
@@ -236,13 +390,16 @@ class VehicleModel:
         if self.counters[C_NOISE] + ticks > self.noise.shape[0]:
             rest = self.noise[self.counters[C_NOISE]:]
             self.noise = np.vstack([rest, self.sensor_noise.next(NOISE_BLOCK_TICKS)])
+            self.acc_noise = np.vstack([self.acc_noise[self.counters[C_NOISE]:],
+                                        self._acc_draw(NOISE_BLOCK_TICKS)])
             self.counters[C_NOISE] = 0
         advance_kernel(self.x, steps, self.h, env.rate_every, env.position_every,
                        env.attitude_every, env.delay_steps, self.plant, self.rotor_xy,
                        self.rotor_dir, self.wind.next(steps), self.noise, self.gyro_coef,
                        self.gyro_state, self.line, self.ref, self.position_valid, self.active,
                        self.prm, self.mixer, self.mem, self.u, self.w_cmd, self.meas,
-                       self.ground_z_m, self.glitch, self.counters, self.work)
+                       self.ground_z_m, self.glitch, self.counters, self.work, self._record,
+                       self._samples, self.acc_noise)
 
     # ------------------------------------------------------------------ outputs
     @property

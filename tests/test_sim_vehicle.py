@@ -338,3 +338,96 @@ def test_model_velocity_only_axis_descends_at_the_commanded_speed(hovering):
     for _ in range(100):
         m.advance_frame()
     assert m.truth[5] == pytest.approx(0.5, abs=0.05)
+
+
+# ---------------------------------------------------------------- tick record
+def _recorded_hover(seed=2, frames=300, record=True, env=None):
+    m = VehicleModel(X500, env, seed=seed, start_ned_m=(0.0, 0.0, 1.5))
+    m.set_parameters(px4_defaults(X500.px4_airframe))
+    m.record_ticks = record
+    m.set_active(True)
+    m.set_setpoint(Setpoint((0.0, 0.0, -1.0)))
+    rows = []
+    for _ in range(frames):
+        m.advance_frame()
+        rows.append(m.tick_samples)
+    return m, np.vstack(rows)
+
+
+def test_tick_record_is_off_by_default_and_changes_nothing_of_the_flight():
+    from sim.vehicle_model import TICK_COLUMNS, tick_columns
+
+    assert TICK_COLUMNS[:7] == ("t_s", "gyro_x", "gyro_y", "gyro_z", "acc_x", "acc_y", "acc_z")
+    assert TICK_COLUMNS[16:] == ("thrust", "u0", "u1", "u2", "u3")
+    assert len(tick_columns(6)) == 17 + 6
+    off, none = _recorded_hover(record=False, frames=200)
+    assert not off.record_ticks and none.shape == (0, len(TICK_COLUMNS))
+    on, rows = _recorded_hover(record=True, frames=200)
+    assert on.columns == TICK_COLUMNS
+    assert rows.shape == (200 * 5, len(TICK_COLUMNS))  # 500 Hz rate loop, 10 ms frames
+    assert np.array_equal(off.truth, on.truth) and np.array_equal(off.u, on.u)
+    on.record_ticks = False
+    on.advance_frame()
+    assert on.tick_samples.shape == (0, len(TICK_COLUMNS))
+
+
+def test_tick_record_holds_what_the_controller_used_and_asked():
+    from sim.px4_autopilot import S_RATE_SP, S_TORQUE
+
+    m, rows = _recorded_hover()
+    t = rows[:, 0]
+    np.testing.assert_allclose(np.diff(t), 0.002, atol=1e-12)
+    assert t[-1] == pytest.approx(m.time_s - 0.002)
+    last = rows[-1]
+    np.testing.assert_array_equal(last[7:10], m.estimate[10:13])
+    np.testing.assert_array_equal(last[10:13], m.mem[S_RATE_SP:S_RATE_SP + 3])
+    np.testing.assert_array_equal(last[13:16], m.mem[S_TORQUE:S_TORQUE + 3])
+    assert last[16] == m.thrust_setpoint
+    np.testing.assert_array_equal(last[17:], m.motor_commands)
+    assert np.all((rows[:, 17:] >= 0.0) & (rows[:, 17:] <= 1.0))
+
+
+def test_tick_record_imu_is_raw_and_noisy():
+    """Hovering (the last 2 s of 5): the accelerometer reads the thrust over the mass, -g
+    along body z, with the modelled noise; the raw gyro jitters by the gyro noise from tick to
+    tick, the filtered rates the controller used much less."""
+    m, rows = _recorded_hover(frames=500)
+    env = m.environment.sensors
+    hover = rows[rows[:, 0] > 3.0]
+    acc, gyro, rate = hover[:, 4:7], hover[:, 1:4], hover[:, 7:10]
+    assert acc[:, 2].mean() == pytest.approx(-X500.gravity_m_s2, abs=0.05)
+    assert np.abs(acc[:, :2].mean(axis=0)).max() < 0.05
+    # x, y: the noise (tilt hardly adds); z also carries the thrust's own variation
+    np.testing.assert_allclose(acc[:, :2].std(axis=0), env.accel_noise_m_s2, rtol=0.15)
+    assert env.accel_noise_m_s2 < acc[:, 2].std() < 2.0 * env.accel_noise_m_s2
+    # tick to tick the motion hardly changes: the raw gyro's differences are its noise's
+    jitter = np.diff(gyro, axis=0).std(axis=0) / math.sqrt(2.0)
+    np.testing.assert_allclose(jitter, env.gyro_noise_rad_s, rtol=0.2)
+    assert np.all(np.diff(rate, axis=0).std(axis=0) < 0.8 * jitter)  # low-passed
+
+
+def test_tick_record_accelerometer_on_the_ground_and_in_a_climb():
+    from sim.environment import TargetEnvironment
+    from sim.sensors import SensorProfile
+
+    quiet = TargetEnvironment(sensors=SensorProfile(accel_noise_m_s2=0.0))
+    m = VehicleModel(X500, quiet, seed=0, start_ned_m=(0.0, 0.0, 1.5))
+    m.record_ticks = True
+    m.advance_frame()
+    np.testing.assert_allclose(m.tick_samples[:, 4:7],
+                               [[0.0, 0.0, -X500.gravity_m_s2]] * 5, atol=1e-12)
+    assert np.all(m.tick_samples[:, 10:] == 0.0)  # idle: nothing asked, no commands
+    # climbing: the specific force is the true acceleration minus gravity (no noise here)
+    m.set_parameters(px4_defaults(X500.px4_airframe))
+    m.set_active(True)
+    m.set_setpoint(Setpoint((0.0, 0.0, -3.0)))
+    vz = []
+    for _ in range(60):
+        m.advance_frame()
+        vz.append((m.time_s, m.truth[5], m.tick_samples[-1, 6]))
+    vz = np.array(vz)
+    acc_true = np.gradient(vz[:, 1], vz[:, 0])  # NED down
+    delay = m.environment.delay_steps // 10  # frames
+    lifted = slice(20, 55)
+    np.testing.assert_allclose(vz[lifted, 2], (acc_true - X500.gravity_m_s2)[
+        lifted.start - delay:lifted.stop - delay], atol=0.3)
