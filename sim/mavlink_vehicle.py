@@ -23,6 +23,12 @@ recorded real PX4 v1.15.2 SITL session shows (``../shared/data/px4-sitl/``):
   REQUEST_AUTOPILOT_CAPABILITIES (520); anything else UNSUPPORTED;
 - SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with the type masks MAVSDK sends
   (position 0x9F8, velocity 0x9C7, position + velocity 0x9C0; accelerations are ignored);
+- SET_ATTITUDE_TARGET: attitude (MAVSDK's set_attitude, type mask 7: quaternion and
+  normalized thrust) or body rates (set_attitude_rate, 128): the cascade then bypasses the
+  position loops (and for rates the attitude loop); offboard entry and the offboard-loss
+  failsafe treat this stream as the position one (as PX4 does; checked against the
+  recorded session ``../shared/data/px4-sitl/offboard-attitude/``). Not modelled: the yaw
+  rate feed-forward of an attitude setpoint (PX4's yaw_sp_move_rate);
 - PING requests answered, TIMESYNC requests answered; mission, fence and rally lists reported
   empty (MISSION_COUNT 0).
 
@@ -108,6 +114,9 @@ FTP_ACK, FTP_NAK = 128, 129
 FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
 FTP_OPEN_LIST_OPS = (3, 4, 6, 11, 14, 15)  # list, open (ro, wo), create, crc32, burst read
 POSITION_IGNORE, VELOCITY_IGNORE, YAW_IGNORE = 0x7, 0x38, 0x400
+# SET_ATTITUDE_TARGET type mask (ATTITUDE_TARGET_TYPEMASK_*)
+ROLL_RATE_IGNORE, PITCH_RATE_IGNORE, YAW_RATE_IGNORE = 0x1, 0x2, 0x4
+THRUST_BODY_SET, THROTTLE_IGNORE, ATTITUDE_IGNORE = 0x20, 0x40, 0x80
 
 
 @dataclass(frozen=True)
@@ -495,6 +504,38 @@ class SimulatedVehicle:
         self.pacing.setpoint(self.time_s, self.commander.s.mode is Mode.OFFBOARD)
         self.commander.offboard_setpoint(OffboardSetpoint(pos, vel, yaw, self.time_s))
 
+    def _on_attitude_target(self, link: Link, msg) -> None:
+        """SET_ATTITUDE_TARGET as PX4 v1.15's receiver reads it: an attitude unless the mask
+        ignores it (MAVSDK's set_attitude: 7), else body rates if roll and pitch rates are
+        given (set_attitude_rate: 128; an ignored yaw rate holds the rate now); the thrust
+        from ``thrust`` (or -thrust_body z with THRUST_BODY_SET; 0 if ignored)."""
+        if not self._for_us(msg):
+            return
+        mask = msg.type_mask
+        if mask & THRUST_BODY_SET:
+            thrust = -float(msg.thrust_body[2])
+        else:
+            thrust = 0.0 if mask & THROTTLE_IGNORE else float(msg.thrust)
+        q = rates = None
+        if not mask & ATTITUDE_IGNORE:
+            q = tuple(float(x) for x in msg.q)
+            if not (all(math.isfinite(x) for x in q) and sum(x * x for x in q) > 0.5):
+                return
+        elif not mask & (ROLL_RATE_IGNORE | PITCH_RATE_IGNORE):
+            w = self.model.estimate[10:13]
+            yaw_rate = float(w[2]) if mask & YAW_RATE_IGNORE else msg.body_yaw_rate
+            rates = (float(msg.body_roll_rate), float(msg.body_pitch_rate), float(yaw_rate))
+            if not all(math.isfinite(x) for x in rates):
+                return
+        else:
+            return
+        if not math.isfinite(thrust):
+            return
+        self.stats["setpoints_wall_s"].append(time.monotonic())
+        self.pacing.setpoint(self.time_s, self.commander.s.mode is Mode.OFFBOARD)
+        self.commander.offboard_setpoint(OffboardSetpoint(None, None, None, self.time_s, q,
+                                                          rates, thrust))
+
     def _on_command_long(self, link: Link, msg) -> None:
         if not self._for_us(msg):
             return
@@ -552,6 +593,7 @@ class SimulatedVehicle:
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
         "SET_POSITION_TARGET_LOCAL_NED": _on_position_target,
+        "SET_ATTITUDE_TARGET": _on_attitude_target,
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
         "SET_MODE": _on_set_mode,

@@ -17,6 +17,15 @@ RateControl.cpp, the multirotor control allocator), stage by stage:
 7. allocation: normalized pseudo-inverse mixer from the geometry (roll/pitch +-0.707 on a
    square X, yaw +-1); airmode off: thrust only lowered, then roll/pitch scaled, yaw last.
 
+**Offboard attitude and body-rate setpoints** (PX4's SET_ATTITUDE_TARGET): ``mem[S_MODE]``
+selects what the cascade is given. ``MODE_POSITION`` (0, zeros: validate's flights) runs it
+all; ``MODE_ATTITUDE`` bypasses stages 1-4: the quaternion ``mem[S_Q_OFF:+4]`` goes to the
+attitude P loop and ``mem[S_THRUST_OFF]`` is the collective normalized thrust, as PX4's
+vehicle_attitude_setpoint from offboard; ``MODE_RATES`` bypasses stage 5 as well: the body
+rates ``mem[S_RATES_OFF:+3]`` [rad/s, FRD] go to the rate loop (vehicle_rates_setpoint). The
+velocity derivative filter keeps running; the position loop's integrators stand still
+while bypassed (PX4's position controller does not run then).
+
 Normalized thrust and torque are PX4's (fractions of full thrust; torque per motor unit).
 Not modelled: the hover-thrust estimator (MPC_THR_HOVER is used as given), feed-forward of
 acceleration, takeoff/land logic, airmode, battery scaling.
@@ -335,7 +344,11 @@ def allocate(collective, roll, pitch, yaw, mixer, u, sat_pos, sat_neg):
 # controller memory layout
 S_VEL_INT, S_RATE_INT, S_VEL_PREV, S_VEL_DOT, S_Q_SP, S_THRUST, S_RATE_SP = 0, 3, 6, 9, 12, 16, 17
 S_RATE_PREV, S_RATE_DOT, S_SAT_POS, S_SAT_NEG, S_TORQUE, S_PRIMED = 20, 23, 26, 29, 32, 35
-S_SIZE = 36
+# what the cascade is given (0 = position: a zeroed memory flies as before) and the offboard
+# attitude / rate setpoints
+S_MODE, S_Q_OFF, S_THRUST_OFF, S_RATES_OFF = 36, 37, 41, 42
+S_SIZE = 45
+MODE_POSITION, MODE_ATTITUDE, MODE_RATES = 0.0, 1.0, 2.0
 VEL_DOT_CUTOFF_HZ = 5.0  # PX4's MPC_VELD_LP
 RATE_DOT_CUTOFF_HZ = 20.0  # D-term low-pass (IMU_DGYRO_CUTOFF)
 
@@ -351,8 +364,10 @@ def px4_update(tick, pos_every, att_every, dt, meas, ref, prm, mixer, mem, u):
         meas: [pos (3), vel (3), q (4), gyro (3)] as the controller sees them (NED, FRD).
         ref: [pos_sp (3), vel_ff (3), yaw_sp]; NaN-free.
         prm: :func:`parameter_vector`; mixer: (n, 4) normalized mixer.
-        mem: controller memory (S_SIZE floats, zeros at start).
+        mem: controller memory (S_SIZE floats, zeros at start); ``mem[S_MODE]`` and the
+            offboard setpoints there choose what the cascade flies (module docstring).
     """
+    mode = mem[S_MODE]
     if mem[S_PRIMED] == 0.0:
         # element by element: a slice assignment compiles numba's shape-error formatting
         # (about 4 s of every compile of this function)
@@ -376,13 +391,22 @@ def px4_update(tick, pos_every, att_every, dt, meas, ref, prm, mixer, mem, u):
             raw = (meas[3 + i] - mem[S_VEL_PREV + i]) / dtp
             mem[S_VEL_DOT + i] += a_vel * (raw - mem[S_VEL_DOT + i])
             mem[S_VEL_PREV + i] = meas[3 + i]
-        tx, ty, tz = position_control(ref[0:3], ref[3:6], meas[0:3], meas[3:6],
-                                      mem[S_VEL_DOT:S_VEL_DOT + 3], prm,
-                                      mem[S_VEL_INT:S_VEL_INT + 3], dtp)
-        q0, q1, q2, q3, thrust = thrust_to_attitude(tx, ty, tz, ref[6])
-        mem[S_Q_SP], mem[S_Q_SP + 1], mem[S_Q_SP + 2], mem[S_Q_SP + 3] = q0, q1, q2, q3
-        mem[S_THRUST] = thrust
-    if tick % att_every == 0:
+        if mode == MODE_POSITION:
+            tx, ty, tz = position_control(ref[0:3], ref[3:6], meas[0:3], meas[3:6],
+                                          mem[S_VEL_DOT:S_VEL_DOT + 3], prm,
+                                          mem[S_VEL_INT:S_VEL_INT + 3], dtp)
+            q0, q1, q2, q3, thrust = thrust_to_attitude(tx, ty, tz, ref[6])
+            mem[S_Q_SP], mem[S_Q_SP + 1], mem[S_Q_SP + 2], mem[S_Q_SP + 3] = q0, q1, q2, q3
+            mem[S_THRUST] = thrust
+    if mode != MODE_POSITION:  # offboard attitude or rates: their thrust, as given
+        mem[S_THRUST] = mem[S_THRUST_OFF]
+        if mode == MODE_ATTITUDE:
+            for i in range(4):
+                mem[S_Q_SP + i] = mem[S_Q_OFF + i]
+    if mode == MODE_RATES:
+        for i in range(3):
+            mem[S_RATE_SP + i] = mem[S_RATES_OFF + i]
+    elif tick % att_every == 0:
         rs = attitude_control(meas[6:10], mem[S_Q_SP:S_Q_SP + 4], prm)
         mem[S_RATE_SP], mem[S_RATE_SP + 1], mem[S_RATE_SP + 2] = rs[0], rs[1], rs[2]
     tr, tp, ty_ = rate_control(mem[S_RATE_SP:S_RATE_SP + 3], meas[10:13],

@@ -24,7 +24,11 @@ Modelled after PX4 v1.15 as seen on the wire (``../shared/data/px4-sitl/``):
   MPC_LAND_ALT2 (linear between), x/y held; landed after LNDMC_TRIG_TIME of ground contact.
 - **Return**: climb to RTL_RETURN_ALT above home if lower, fly home at MPC_XY_CRUISE, land.
 - **Offboard**: needs a setpoint received within COM_OF_LOSS_T to be entered; if the stream
-  stops for COM_OF_LOSS_T the offboard-loss failsafe COM_OBL_RC_ACT runs.
+  stops for COM_OF_LOSS_T the offboard-loss failsafe COM_OBL_RC_ACT runs. The setpoint is the
+  last one received of any kind: position/velocity (SET_POSITION_TARGET_LOCAL_NED), or
+  attitude or body rates with a collective thrust (SET_ATTITUDE_TARGET), which bypass the
+  position loops (and, for rates, the attitude loop) and, armed on the ground, run the
+  motors with any thrust above zero; the stream rules are the same for all.
 - **Failsafes** (PX4 v1.15 failsafe framework): offboard loss runs COM_OBL_RC_ACT at once
   (0-2, position/altitude/manual: Position mode, which with no RC holds; 3 return, 4 land,
   5 hold, 6 terminate, 7 disarm). Data link loss: once a ground-station heartbeat has been
@@ -107,12 +111,17 @@ _GF_ACTION = {1: WARN, 2: HOLD, 3: RETURN, 4: TERMINATE, 5: LAND}
 
 @dataclass
 class OffboardSetpoint:
-    """The last SET_POSITION_TARGET_LOCAL_NED, local NED; None where the type mask ignores."""
+    """The last offboard setpoint: SET_POSITION_TARGET_LOCAL_NED (local NED; None where the
+    type mask ignores), or SET_ATTITUDE_TARGET: an attitude (w, x, y, z, body FRD -> NED)
+    or body rates [rad/s, FRD], with the collective normalized thrust [0, 1]."""
 
     position_ned_m: tuple[float, float, float] | None
     velocity_ned_m_s: tuple[float, float, float] | None
     yaw_rad: float | None
     received_s: float
+    attitude_q: tuple[float, float, float, float] | None = None
+    body_rates_rad_s: tuple[float, float, float] | None = None
+    thrust: float = 0.0
 
 
 @dataclass
@@ -386,6 +395,8 @@ class Commander:
         elif s.landed and not s.controller_active:
             up = (sp.position_valid[2] and sp.position_ned_m[2] < est.position_ned_m[2]
                   - TAKEOFF_TRIGGER_M) or sp.velocity_ned_m_s[2] < -TAKEOFF_TRIGGER_M
+            if sp.attitude_q is not None or sp.body_rates_rad_s is not None:
+                up = sp.thrust > 0.0  # attitude or rates: the motors get what is asked
             s.controller_active = bool(up)
         self._auto_disarm(t)
         return sp
@@ -419,6 +430,12 @@ class Commander:
         hold = s.hold_ned_m if s.hold_ned_m is not None else est.position_ned_m
         if s.mode is Mode.OFFBOARD and self.offboard is not None:
             o = self.offboard
+            if o.attitude_q is not None or o.body_rates_rad_s is not None:
+                # PX4: the position and velocity loops do not run; nothing of the position
+                # setpoint is flown (reported as the estimate, velocity-only)
+                return Setpoint(tuple(est.position_ned_m), (0.0, 0.0, 0.0), est.yaw_rad,
+                                (False, False, False), o.attitude_q, o.body_rates_rad_s,
+                                o.thrust)
             pos = o.position_ned_m
             vel = o.velocity_ned_m_s or (0.0, 0.0, 0.0)
             yaw = o.yaw_rad if o.yaw_rad is not None else s.hold_yaw_rad

@@ -24,6 +24,7 @@ import math
 
 from pymavlink.dialects.v20 import development as mavlink
 
+from sim.px4_autopilot import MODE_RATES
 from sim.px4_commander import IN_AIR, LANDING, ON_GROUND, TAKING_OFF, Mode
 
 ORIGIN_LAT_DEG, ORIGIN_LON_DEG, ORIGIN_ALT_M = 47.397742, 8.545594, 488.0
@@ -36,6 +37,7 @@ PX4_OS_SW_VERSION = 101854463
 SIM_UID = int.from_bytes(b"rcac-sim", "little")
 PX4_SENSORS_PRESENT, PX4_SENSORS_ENABLED, PX4_SENSORS_HEALTH = 35651629, 35717165, 840990783
 SENSOR_GPS, PREARM_CHECK = 0x20, 0x10000000
+ATTITUDE_IGNORE = 0x80  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 
 # messages per second per link, vehicle time (PX4 v1.15.2 SITL, measured)
 API_RATES_HZ = {
@@ -215,10 +217,18 @@ class Px4Telemetry:
                                                 ground - p[2], ground - p[2])
 
     def attitude_target(self):
+        """What the cascade tracks, as PX4 fills it (vehicle_attitude_setpoint's q and
+        thrust, vehicle_rates_setpoint's body rates, type mask 0); with offboard body rates
+        the attitude is not a setpoint: the estimate, with ATTITUDE_IGNORE (PX4 v1.15 sends
+        nothing new then: its attitude setpoint is not published)."""
         m = self.v.model
-        q = m.attitude_setpoint if m.active else m.estimate[6:10]
-        return mavlink.MAVLink_attitude_target_message(self._ms, 0, list(q), 0.0, 0.0, 0.0,
-                                                       m.thrust_setpoint)
+        rates = m.rate_setpoint
+        if m.active and m.setpoint_mode != MODE_RATES:
+            q, mask = m.attitude_setpoint, 0
+        else:
+            q, mask = m.estimate[6:10], ATTITUDE_IGNORE if m.active else 0
+        return mavlink.MAVLink_attitude_target_message(self._ms, mask, list(q), rates[0],
+                                                       rates[1], rates[2], m.thrust_setpoint)
 
     def position_target_local_ned(self):
         sp = self.v.commander.setpoint

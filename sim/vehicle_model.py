@@ -35,6 +35,10 @@ import numpy as np
 from sim.aot import kernel, njit
 from sim.environment import TargetEnvironment
 from sim.px4_autopilot import (
+    MODE_ATTITUDE,
+    MODE_POSITION,
+    MODE_RATES,
+    S_MODE,
     S_Q_SP,
     S_RATE_SP,
     S_SIZE,
@@ -246,12 +250,31 @@ class Setpoint:
         velocity_ned_m_s: velocity feed-forward [m/s].
         yaw_rad: yaw setpoint [rad].
         position_valid: per axis; False leaves that axis in velocity control.
+        attitude_q: an offboard attitude setpoint (w, x, y, z), body FRD -> NED: the position
+            and velocity loops are bypassed (the fields above are then not flown), the
+            quaternion goes to the attitude loop and ``thrust`` is the collective thrust.
+        body_rates_rad_s: an offboard body-rate setpoint [rad/s, FRD] (roll, pitch, yaw):
+            the attitude loop is bypassed too; ``thrust`` as above. Not with ``attitude_q``.
+        thrust: collective normalized thrust [0, 1] of an attitude or rate setpoint.
     """
 
     position_ned_m: tuple[float, float, float]
     velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
     position_valid: tuple[bool, bool, bool] = (True, True, True)
+    attitude_q: tuple[float, float, float, float] | None = None
+    body_rates_rad_s: tuple[float, float, float] | None = None
+    thrust: float = 0.0
+
+    @property
+    def mode(self) -> float:
+        """What the cascade flies: :data:`sim.px4_autopilot.MODE_POSITION`, ``_ATTITUDE`` or
+        ``_RATES``."""
+        if self.attitude_q is not None:
+            return MODE_ATTITUDE
+        if self.body_rates_rad_s is not None:
+            return MODE_RATES
+        return MODE_POSITION
 
 
 class VehicleModel:
@@ -317,6 +340,8 @@ class VehicleModel:
         self._record = False
         self.prm = parameter_vector({})
         self.active = False
+        # mem[S_MODE:]: mode, offboard q (4), thrust, body rates (3), written every frame
+        self._offboard = np.zeros(S_SIZE - S_MODE)
 
     def _acc_draw(self, ticks: int) -> np.ndarray:
         return self._acc_rng.standard_normal((ticks, 3)) * self._acc_sigma
@@ -368,6 +393,26 @@ class VehicleModel:
         self.ref[3:6] = sp.velocity_ned_m_s
         self.ref[6] = sp.yaw_rad
         self.position_valid[:] = [1.0 if v else 0.0 for v in sp.position_valid]
+        off = self._offboard
+        off[:] = 0.0
+        off[0] = sp.mode
+        if sp.attitude_q is not None:
+            q = np.asarray(sp.attitude_q, dtype=float)
+            off[1:5] = q / np.linalg.norm(q)
+        if sp.body_rates_rad_s is not None:
+            off[6:9] = sp.body_rates_rad_s
+        off[5] = sp.thrust
+
+    @property
+    def setpoint_mode(self) -> float:
+        """What the cascade flies now (:attr:`Setpoint.mode`)."""
+        return float(self._offboard[0])
+
+    @property
+    def rate_setpoint(self) -> np.ndarray:
+        """Body-rate setpoint of the cascade [rad/s, FRD] (the attitude loop's, or the
+        offboard one); zeros when idle."""
+        return self.mem[S_RATE_SP:S_RATE_SP + 3] if self.active else np.zeros(3)
 
     def set_active(self, active: bool) -> None:
         """Run the cascade (armed and flying) or idle the motors (disarmed, or armed on the
@@ -393,6 +438,7 @@ class VehicleModel:
             self.acc_noise = np.vstack([self.acc_noise[self.counters[C_NOISE]:],
                                         self._acc_draw(NOISE_BLOCK_TICKS)])
             self.counters[C_NOISE] = 0
+        self.mem[S_MODE:] = self._offboard
         advance_kernel(self.x, steps, self.h, env.rate_every, env.position_every,
                        env.attitude_every, env.delay_steps, self.plant, self.rotor_xy,
                        self.rotor_dir, self.wind.next(steps), self.noise, self.gyro_coef,
