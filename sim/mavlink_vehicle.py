@@ -19,7 +19,9 @@ recorded real PX4 v1.15.2 SITL session shows (``../shared/data/px4-sitl/``):
 - COMMAND_LONG and COMMAND_INT answered with COMMAND_ACK to the sender: arm/disarm (400),
   take-off (22), land (21), return (20), DO_SET_MODE (176, and the SET_MODE message),
   SET_MESSAGE_INTERVAL (511: -1 stops, 0 restores the default; unknown ids and HEARTBEAT
-  FAILED), REQUEST_MESSAGE (512: the message, then ACCEPTED; unknown ids DENIED), the legacy
+  FAILED; rates above the frame rate for the messages of
+  :data:`sim.px4_telemetry.TICK_STREAMS`), REQUEST_MESSAGE (512: the message, then ACCEPTED;
+  unknown ids, and ACTUATOR_OUTPUT_STATUS as PX4 v1.15.2 answered, DENIED), the legacy
   REQUEST_AUTOPILOT_CAPABILITIES (520); anything else UNSUPPORTED;
 - SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with the type masks MAVSDK sends
   (position 0x9F8, velocity 0x9C7, position + velocity 0x9C0; accelerations are ignored);
@@ -94,7 +96,9 @@ from sim.px4_parameters import CONTROL_PARAMETERS, px4_defaults
 from sim.px4_telemetry import (
     API_RATES_HZ,
     GCS_RATES_HZ,
+    NOT_ON_REQUEST,
     ORIGIN_ALT_M,
+    TICK_STREAMS,
     Px4Telemetry,
     message_id,
     quat_to_euler,
@@ -200,12 +204,15 @@ class SimVehicleConfig:
 
 
 class _Streams:
-    """Message intervals of one link, on vehicle time."""
+    """Message intervals of one link, on vehicle time. Messages of :data:`TICK_STREAMS` are
+    scheduled per sample of their source (:meth:`tick_due`, PX4's rule), the others once per
+    frame at most (:meth:`due`)."""
 
     def __init__(self, rates_hz: dict[str, float]) -> None:
         self.default = {message_id(n): 1.0 / hz for n, hz in rates_hz.items()}
         self.interval = dict(self.default)
         self.next_due = {m: 0.0 for m in self.interval}
+        self.last_sent: dict[int, float] = {}
 
     def set_interval(self, msgid: int, interval_us: float, now: float) -> None:
         if interval_us < 0:
@@ -218,10 +225,33 @@ class _Streams:
         else:
             self.interval[msgid] = interval_us * 1e-6
         self.next_due[msgid] = now
+        self.last_sent.pop(msgid, None)
+
+    def tick_due(self, msgid: int, t: float) -> bool:
+        """Whether a new sample of a tick stream at vehicle time ``t`` is sent: as PX4's
+        MavlinkStream::update, when the time since the last send exceeds the interval less
+        30 % of the main loop's delay (here a tenth of a frame), the last send then advanced
+        by one interval (or set to ``t`` after a gap of 1.5 intervals): a stream faster than
+        its source gets every other sample (HIGHRES_IMU at 200 Hz from a 250-Hz IMU: 125
+        Hz, real PX4 123.5)."""
+        dt_set = self.interval.get(msgid)
+        if dt_set is None:
+            return False
+        last = self.last_sent.get(msgid)
+        if last is None or t < last:
+            self.last_sent[msgid] = t
+            return True
+        gap = t - last
+        if gap + 1e-9 > dt_set - 0.3 * 0.1 * FRAME_S:
+            self.last_sent[msgid] = last + dt_set if 1.5 * dt_set > gap else t
+            return True
+        return False
 
     def due(self, now: float) -> list[int]:
         out = []
         for msgid, dt in self.interval.items():
+            if msgid in TICK_STREAMS:
+                continue
             nxt = self.next_due.get(msgid, now)
             if now + 1e-9 >= nxt:
                 out.append(msgid)
@@ -417,14 +447,23 @@ class SimulatedVehicle:
         sp = c.update(t, est, m.on_ground, m.ground_contact_s, self._airborne_s)
         m.set_setpoint(sp)
         m.set_active(c.s.controller_active)
+        if self.connected and not m.record_ticks:
+            m.record_ticks = True  # the tick streams' source (HIGHRES_IMU, ATTITUDE)
         m.advance_frame()
         t = self.time_s
         self.telemetry.new_frame()
+        samples = self.telemetry.source_samples()
         for name, link in self.links.items():
             link.now = t
-            due = self.streams[name].due(t)
+            streams = self.streams[name]
+            due = streams.due(t)
             if name not in self.connected:  # nobody there yet: heartbeats only
                 due = [m for m in due if m == mavlink.MAVLINK_MSG_ID_HEARTBEAT]
+            else:
+                for i, ts in samples:
+                    for msgid in TICK_STREAMS:
+                        if streams.tick_due(msgid, ts):
+                            link.send(self.telemetry.build_tick(msgid, i))
             for msgid in due:
                 msg = self.telemetry.build(msgid)
                 if msg is not None:
@@ -638,7 +677,7 @@ class SimulatedVehicle:
                 result = ACCEPTED
         elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
             msgid = int(p[0]) if math.isfinite(p[0]) else -1
-            if self.telemetry.supports(msgid):
+            if self.telemetry.supports(msgid) and msgid not in NOT_ON_REQUEST:
                 result, after = ACCEPTED, msgid
             else:
                 result = DENIED

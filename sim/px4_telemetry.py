@@ -16,6 +16,29 @@ simulator from a real PX4.
 
 Units on the wire are MAVLink's (mm, cm/s, cdeg, 1e-7 deg, mV, ...); conversions are here
 and nowhere else.
+
+**Stream rates for system identification** (SET_MESSAGE_INTERVAL, as a ``fly identify``
+asks, checked against ``../shared/data/px4-sitl/offboard-attitude/``, where real PX4 v1.15.2
+SITL achieved 98.8, 98.8, 123.5, 238.0 and 43.7 Hz for SERVO_OUTPUT_RAW 100, ACTUATOR_OUTPUT_STATUS
+100, HIGHRES_IMU 200, ATTITUDE 250 and ATTITUDE_TARGET 50 Hz):
+
+- The vehicle advances in 10-ms frames and sends after each, so most streams are capped at
+  100 Hz (one message per frame). HIGHRES_IMU and ATTITUDE (:data:`TICK_STREAMS`) are not:
+  they are composed per sample of their source from the vehicle model's tick record
+  (:attr:`sim.vehicle_model.VehicleModel.tick_samples`), an IMU and estimator at
+  :data:`IMU_RATE_HZ` (250 Hz, SIH's IMU_INTEG_RATE; every other rate-loop tick), scheduled
+  by PX4's rule (a stream faster than its source gets every other sample): HIGHRES_IMU at
+  200 Hz comes at 125 Hz (PX4: 123.5), ATTITUDE at 250 Hz at 250 Hz (PX4: 238, its loop
+  jitter dropping a few), stamped with their sample times but sent in a burst after each
+  frame (2-3 per frame, where PX4 spreads them).
+- SERVO_OUTPUT_RAW and ACTUATOR_OUTPUT_STATUS at 100 Hz: 100 Hz (PX4: 98.8), ATTITUDE_TARGET
+  at 50 Hz: 50 Hz (PX4: 43.7, as it sends only when the attitude setpoint is new, which from a
+  50-Hz client is jittered). ACTUATOR_OUTPUT_STATUS is not streamed by default (as on PX4's
+  onboard link), its REQUEST_MESSAGE is DENIED (as PX4 answered); its content as PX4 fills
+  it: 16 active outputs, the motors' PWM 1000 + 1000 u [us] armed, 900 for the unused
+  outputs and when disarmed, the remaining 16 zero.
+- HIGHRES_IMU carries the raw gyro and the accelerometer's specific force (body FRD, with the
+  modelled sensor noise), as the controller received them, not the filtered rates.
 """
 
 from __future__ import annotations
@@ -38,6 +61,12 @@ SIM_UID = int.from_bytes(b"rcac-sim", "little")
 PX4_SENSORS_PRESENT, PX4_SENSORS_ENABLED, PX4_SENSORS_HEALTH = 35651629, 35717165, 840990783
 SENSOR_GPS, PREARM_CHECK = 0x20, 0x10000000
 ATTITUDE_IGNORE = 0x80  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+IMU_RATE_HZ = 250.0  # the tick streams' source: SIH's IMU_INTEG_RATE
+TICK_STREAMS = (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_ATTITUDE)
+"""Streamed per sample of the IMU and estimator (above the frame rate when asked)."""
+NOT_ON_REQUEST = frozenset({mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS})
+"""Streamable, but MAV_CMD_REQUEST_MESSAGE is DENIED (as real PX4 v1.15.2 answered)."""
+PWM_DISARMED, PWM_MIN = 900, 1000
 
 # messages per second per link, vehicle time (PX4 v1.15.2 SITL, measured)
 API_RATES_HZ = {
@@ -110,7 +139,11 @@ class Px4Telemetry:
         self._euler = None
         self.builders = {message_id(name): getattr(self, name.lower())
                          for name in set(API_RATES_HZ) | set(GCS_RATES_HZ)
-                         | {"AUTOPILOT_VERSION"}}
+                         | {"AUTOPILOT_VERSION", "ACTUATOR_OUTPUT_STATUS"}}
+        self.tick_builders = {mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: self._highres_imu_tick,
+                              mavlink.MAVLINK_MSG_ID_ATTITUDE: self._attitude_tick}
+        self._ticks = None
+        self._tick_q = None
 
     def supports(self, msgid: int) -> bool:
         return msgid in self.builders
@@ -131,6 +164,38 @@ class Px4Telemetry:
     def new_frame(self) -> None:
         """Forget what was computed for the last frame."""
         self._euler = None
+        self._ticks = None
+        self._tick_q = None
+
+    def _tick_record(self):
+        if self._ticks is None:
+            m = self.v.model
+            self._ticks, self._tick_q = m.tick_samples, m.tick_attitude
+        return self._ticks
+
+    def source_samples(self) -> list[tuple[int, float]]:
+        """(row, vehicle time [s]) of the last frame's IMU samples (every tick of the rate
+        loop at :data:`IMU_RATE_HZ`) in the model's tick record."""
+        ticks = self._tick_record()
+        rate = self.v.model.environment.rate_loop_hz
+        every = max(1, round(rate / IMU_RATE_HZ))
+        return [(i, float(t)) for i, t in enumerate(ticks[:, 0])
+                if round(t * rate) % every == 0]
+
+    def build_tick(self, msgid: int, row: int):
+        """The message ``msgid`` of the tick stream at row ``row`` of the last frame's tick
+        record."""
+        return self.tick_builders[msgid](row)
+
+    def _attitude_tick(self, i: int):
+        t, q = self._ticks[i], self._tick_q[i]
+        r, p, y = quat_to_euler(q)
+        return mavlink.MAVLink_attitude_message(int(t[0] * 1000.0) & 0xFFFFFFFF, r, p, y,
+                                                t[7], t[8], t[9])
+
+    def _highres_imu_tick(self, i: int):
+        t = self._ticks[i]
+        return self._highres(int(t[0] * 1e6), t[4:7], t[1:4])
 
     def _est(self):
         e = self.v.model.estimate
@@ -240,11 +305,9 @@ class Px4Telemetry:
             0.0, sp.yaw_rad, 0.0)
 
     def servo_output_raw(self):
-        armed = self.v.commander.s.armed
-        u = self.v.model.motor_commands
-        pwm = [int(1000 + 1000 * ui) if armed else 900 for ui in u][:8]
-        pwm += [0] * (8 - len(pwm))
-        return mavlink.MAVLink_servo_output_raw_message(self._us & 0xFFFFFFFF, 0, *pwm)
+        """16 outputs as PX4 SITL sends them: the motors' PWM, 900 on the unused ones."""
+        return mavlink.MAVLink_servo_output_raw_message(self._us & 0xFFFFFFFF, 0,
+                                                        *self._pwm(16))
 
     def timesync(self):
         return mavlink.MAVLink_timesync_message(0, self._us * 1000)
@@ -317,13 +380,32 @@ class Px4Telemetry:
         return mavlink.MAVLink_vibration_message(self._us, 0.01, 0.01, 0.01, 0, 0, 0)
 
     def highres_imu(self):
-        _, _, q, w = self._est()
-        f = self.v.model.specific_force_frd()
+        """The last IMU sample of the frame (raw gyro and specific force, with noise); before
+        the tick record runs, the filtered rates and the noise-free specific force."""
+        ticks = self._tick_record()
+        if ticks.shape[0]:
+            return self._highres(int(ticks[-1, 0] * 1e6), ticks[-1, 4:7], ticks[-1, 1:4])
+        return self._highres(self._us, self.v.model.specific_force_frd(), self._est()[3])
+
+    def _highres(self, time_us: int, acc, gyro):
         p, _, _, _ = self._est()
         alt = ORIGIN_ALT_M - p[2]
         return mavlink.MAVLink_highres_imu_message(
-            self._us, f[0], f[1], f[2], w[0], w[1], w[2], 0.2, 0.0, 0.4, 960.0, 0.0, alt, 25.0,
-            0x1FFF, 0)
+            time_us, acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2], 0.2, 0.0, 0.4, 960.0,
+            0.0, alt, 25.0, 0x1FFF, 0)
+
+    def actuator_output_status(self):
+        """PX4's actuator outputs (16 active, PWM [us]; the last 16 zero)."""
+        return mavlink.MAVLink_actuator_output_status_message(
+            self._us, 16, [float(x) for x in self._pwm(16)] + [0.0] * 16)
+
+    def _pwm(self, n: int) -> list[int]:
+        """PWM [us] of ``n`` outputs: the motors 1000 + 1000 u armed, 900 unused or
+        disarmed (PX4 SITL's PWM_MAIN_* defaults)."""
+        armed = self.v.commander.s.armed
+        u = self.v.model.motor_commands
+        pwm = [int(PWM_MIN + 1000 * ui) if armed else PWM_DISARMED for ui in u][:n]
+        return pwm + [PWM_DISARMED] * (n - len(pwm))
 
     def autopilot_version(self):
         return mavlink.MAVLink_autopilot_version_message(
