@@ -340,7 +340,8 @@ class VehicleModel:
         self._record = False
         self.prm = parameter_vector({})
         self.active = False
-        # mem[S_MODE:]: mode, offboard q (4), thrust, body rates (3), written every frame
+        # mem[S_MODE:]: mode, offboard q (4), thrust, body rates (3): the setpoint's, kept
+        # there by set_setpoint and set_active
         self._offboard = np.zeros(S_SIZE - S_MODE)
 
     def _acc_draw(self, ticks: int) -> np.ndarray:
@@ -402,6 +403,7 @@ class VehicleModel:
         if sp.body_rates_rad_s is not None:
             off[6:9] = sp.body_rates_rad_s
         off[5] = sp.thrust
+        self.mem[S_MODE:] = off
 
     @property
     def setpoint_mode(self) -> float:
@@ -419,6 +421,7 @@ class VehicleModel:
         ground waiting for a take-off); starting resets the controller's memory."""
         if active and not self.active:
             self.mem[:] = 0.0
+            self.mem[S_MODE:] = self._offboard
         self.active = bool(active)
 
     def inject_glitch(self, start_s: float, duration_s: float, offset_ned_m) -> None:
@@ -438,7 +441,6 @@ class VehicleModel:
             self.acc_noise = np.vstack([self.acc_noise[self.counters[C_NOISE]:],
                                         self._acc_draw(NOISE_BLOCK_TICKS)])
             self.counters[C_NOISE] = 0
-        self.mem[S_MODE:] = self._offboard
         advance_kernel(self.x, steps, self.h, env.rate_every, env.position_every,
                        env.attitude_every, env.delay_steps, self.plant, self.rotor_xy,
                        self.rotor_dir, self.wind.next(steps), self.noise, self.gyro_coef,
