@@ -19,7 +19,15 @@ What differs from ``fly_target``, because a vehicle is not a scored experiment:
 - noise and wind are drawn from the seeded generator in blocks as the flight goes on, in the
   same order and distributions as ``validate``'s tables;
 - an **estimate glitch** (a step added to the position the controller sees, for a time) can be
-  injected, as a failing GPS or EKF reset would.
+  injected, as a failing GPS or EKF reset would;
+- the setpoint may be an **offboard attitude or body rates** with a collective thrust
+  (:class:`Setpoint`), which bypass the position loops (and for rates the attitude loop) of
+  the cascade (:mod:`sim.px4_autopilot`, ``S_MODE``);
+- a **tick record** (:attr:`VehicleModel.record_ticks`, off by default) keeps every rate-loop
+  tick of the last frame: the raw gyro and the accelerometer with their noise (the
+  accelerometer's noise from a generator of its own, so that the flight is the same with
+  and without it), what the controller used and what it asked of the motors
+  (:data:`TICK_COLUMNS`), for a flight log and the vehicle's high-rate streams.
 
 Frames: world local NED (origin where the estimator started, not where the vehicle stands),
 body FRD, quaternions (w, x, y, z) body -> NED; SI units.

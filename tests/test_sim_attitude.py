@@ -382,3 +382,63 @@ def test_rate_setpoint_bypasses_the_attitude_loop():
     for _ in range(50):
         m.advance_frame()
     assert _roll_deg(m) == pytest.approx(rolled, abs=0.5)  # no attitude loop to level it
+
+
+# ---------------------------------------------------------------- through MAVSDK
+def test_mavsdk_set_attitude_and_set_attitude_rate_fly_the_simulated_vehicle():
+    """MAVSDK's own Offboard.set_attitude (mask 7) and set_attitude_rate (mask 128), as a
+    ``fly identify`` sends them, over UDP: Offboard starts on the attitude stream, a 5-deg
+    roll is held, a roll rate turns the vehicle, and Hold takes it back."""
+    import asyncio
+
+    from mavsdk.plugins.offboard import Attitude, AttitudeRate
+
+    from rcac_companion.flight.connection import connect, parse_connection_url, wait_healthy
+    from sim_helpers import api_url
+
+    async def until(v, t):
+        while v.time_s < t:
+            await asyncio.sleep(0.005)
+
+    async def flight(v):
+        ap = await connect(parse_connection_url(api_url(v)), 20.0)
+        out = {}
+        try:
+            await wait_healthy(ap, 30.0)
+            await ap.action.arm()
+            await ap.action.takeoff()
+            await until(v, v.time_s + 8.0)
+            yaw = math.degrees(v.telemetry._attitude()[2])
+            ap.offboard.set_attitude(Attitude(0.0, 0.0, yaw, 0.5))
+            await until(v, v.time_s + 0.5)
+            await asyncio.to_thread(ap.offboard.start)
+            out["mode"] = v.commander.s.mode
+            ap.offboard.set_attitude(Attitude(5.0, 0.0, yaw, 0.49))
+            await until(v, v.time_s + 1.5)
+            out["roll_deg"] = math.degrees(v.telemetry._attitude()[0])
+            out["attitude_mode"] = v.model.setpoint_mode
+            ap.offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 20.0, 0.49))
+            yaw0 = v.telemetry._attitude()[2]
+            await until(v, v.time_s + 1.0)
+            out["yaw_turn_deg"] = math.degrees(
+                (v.telemetry._attitude()[2] - yaw0 + math.pi) % (2 * math.pi) - math.pi)
+            out["yaw_rate_deg_s"] = math.degrees(v.model.estimate[12])
+            out["rates_mode"] = v.model.setpoint_mode
+            await ap.action.hold()
+            await until(v, v.time_s + 1.0)
+            out["after"] = v.commander.s.mode
+        finally:
+            ap.close()
+        return out
+
+    with running_vehicle(vehicle=SIH, speed_factor=2.0, boot_s=0.5) as v:
+        out = asyncio.run(flight(v))
+    print(out)
+    assert out["mode"] is Mode.OFFBOARD
+    assert out["attitude_mode"] == MODE_ATTITUDE and out["roll_deg"] == pytest.approx(5.0, abs=0.7)
+    # 20 deg/s of yaw rate for 1 s: PX4's yaw-rate loop (MC_YAWRATE_P 0.2, I 0.1) on the
+    # SIH's weak yaw torque rises slowly: 18 deg/s after 1 s, 12 deg turned, not 20
+    assert out["rates_mode"] == MODE_RATES
+    assert 14.0 < out["yaw_rate_deg_s"] < 21.0
+    assert 9.0 < out["yaw_turn_deg"] < 20.5
+    assert out["after"] is Mode.HOLD
