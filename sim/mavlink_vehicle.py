@@ -31,6 +31,9 @@ recorded real PX4 v1.15.2 SITL session shows (``../shared/data/px4-sitl/``):
   failsafe treat this stream as the position one (as PX4 does; checked against the
   recorded session ``../shared/data/px4-sitl/offboard-attitude/``). Not modelled: the yaw
   rate feed-forward of an attitude setpoint (PX4's yaw_sp_move_rate);
+- once a client has talked to it, the vehicle model's tick record runs
+  (:attr:`sim.vehicle_model.VehicleModel.record_ticks`; the vehicle never turns it off): the
+  source of HIGHRES_IMU and ATTITUDE, sent per IMU sample (:mod:`sim.px4_telemetry`);
 - PING requests answered, TIMESYNC requests answered; mission, fence and rally lists reported
   empty (MISSION_COUNT 0).
 
