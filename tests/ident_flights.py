@@ -35,6 +35,7 @@ from sim.target_plant import (
 from sim.vehicle_profile import Allocation, Drag, Rotors, VehicleProfile
 
 LOG_HZ = 250.0
+START_US = 1_000_000  # the logs' start [us of the vehicle clock]
 POSITION_HZ = 50.0
 
 
@@ -208,16 +209,20 @@ def write_ulog(flight: dict, path, *, vehicle_type: int = 1, landed: bool = Fals
                start_s: float = 0.0, end_s: float | None = None,
                every: dict[str, int] | None = None) -> None:
     """Write a flight of :func:`fly_identification` as a PX4 ULog (``skip``: topics left
-    out; ``every``: keep every k-th sample of a topic, to lower its rate)."""
-    from test_records_ulog import START_US, ULogWriter
+    out; ``every``: keep every k-th sample of a topic, to lower its rate), with
+    :class:`sim.ulog_writer.ULogWriter`; messages in time order, parameters as floats."""
+    from sim.ulog_writer import Field, ULogWriter
 
     topics = {k: v for k, v in ULOG_TOPICS.items() if k not in skip}
-    w = ULogWriter(topics)
+    rows: list[tuple[int, str, dict]] = []
     every = every or {}
     end_s = flight["t"][-1] if end_s is None else end_s
 
     def us(t):
         return START_US + int(round(t * 1e6))
+
+    def data(topic: str, t_us: int, values: dict) -> None:
+        rows.append((t_us, topic, values))
 
     nm = flight["motors"].shape[1]
     keep = (flight["t"] >= start_s) & (flight["t"] <= end_s)
@@ -225,37 +230,48 @@ def write_ulog(flight: dict, path, *, vehicle_type: int = 1, landed: bool = Fals
         t = flight["t"][k]
         step = {name: every.get(name, 1) for name in topics}
         if "sensor_combined" in topics and k % step["sensor_combined"] == 0:
-            w.data("sensor_combined", us(t), {"gyro_rad": flight["gyro"][k],
-                                              "accelerometer_m_s2": flight["accel"][k]})
+            data("sensor_combined", us(t), {"gyro_rad": flight["gyro"][k],
+                                            "accelerometer_m_s2": flight["accel"][k]})
         if "vehicle_angular_velocity" in topics and k % step["vehicle_angular_velocity"] == 0:
-            w.data("vehicle_angular_velocity", us(t), {"xyz": flight["rates"][k]})
+            data("vehicle_angular_velocity", us(t), {"xyz": flight["rates"][k]})
         if "vehicle_torque_setpoint" in topics and k % step["vehicle_torque_setpoint"] == 0:
-            w.data("vehicle_torque_setpoint", us(t), {"xyz": flight["torque"][k]})
+            data("vehicle_torque_setpoint", us(t), {"xyz": flight["torque"][k]})
         if "vehicle_thrust_setpoint" in topics and k % step["vehicle_thrust_setpoint"] == 0:
-            w.data("vehicle_thrust_setpoint", us(t),
-                   {"xyz": (0.0, 0.0, -flight["thrust"][k])})
+            data("vehicle_thrust_setpoint", us(t), {"xyz": (0.0, 0.0, -flight["thrust"][k])})
         if "actuator_motors" in topics and k % step["actuator_motors"] == 0:
             control = np.full(12, np.nan)
             control[:nm] = flight["motors"][k]
-            w.data("actuator_motors", us(t), {"control": control})
+            data("actuator_motors", us(t), {"control": control})
         if "vehicle_attitude" in topics and k % step["vehicle_attitude"] == 0:
-            w.data("vehicle_attitude", us(t), {"q": flight["q"][k]})
+            data("vehicle_attitude", us(t), {"q": flight["q"][k]})
     if "vehicle_local_position" in topics:
         for t, p, v in zip(flight["pos_t"], flight["pos_pos"], flight["pos_vel"]):
             if start_s <= t <= end_s:
-                w.data("vehicle_local_position", us(t),
-                       {"x": p[0], "y": p[1], "z": p[2], "vx": v[0], "vy": v[1], "vz": v[2],
-                        "eph": 0.02, "epv": 0.03, "evh": 0.02, "evv": 0.02})
+                data("vehicle_local_position", us(t),
+                     {"x": p[0], "y": p[1], "z": p[2], "vx": v[0], "vy": v[1], "vz": v[2],
+                      "eph": 0.02, "epv": 0.03, "evh": 0.02, "evv": 0.02})
     if "vehicle_land_detected" in topics:
-        w.data("vehicle_land_detected", us(start_s), {"landed": 1 if landed else 0})
+        data("vehicle_land_detected", us(start_s), {"landed": 1 if landed else 0})
     if "vehicle_status" in topics:
-        w.data("vehicle_status", us(start_s), {"nav_state": 14, "arming_state": 2,
-                                               "vehicle_type": vehicle_type})
+        data("vehicle_status", us(start_s), {"nav_state": 14, "arming_state": 2,
+                                             "vehicle_type": vehicle_type})
     params = {"MPC_THR_HOVER": flight["vehicle"].px4_airframe.get("MPC_THR_HOVER", 0.5),
               "THR_MDL_FAC": 0.0, "IMU_GYRO_CUTOFF": 40.0, "MAV_TYPE": 2.0,
               "CA_AIRFRAME": 0.0, **allocation_parameters(flight["vehicle"])}
     params |= parameters or {}
-    w.write(Path(path), params)
+    formats = {name: [Field(ftype, fname, count) for ftype, fname, count in fields]
+               for name, fields in topics.items()}
+    w = ULogWriter(Path(path), START_US, formats,
+                   info={"sys_name": "fixture", "ver_sw_release": 0x010F00FF},
+                   parameters={n: float(v) for n, v in params.items()})
+    ids = {name: w.add_logged(name) for name in topics}
+    for t_us, topic, values in sorted(rows, key=lambda r: r[0]):
+        flat: list = []
+        for _, fname, count in topics[topic][1:]:
+            v = values[fname]
+            flat.extend(list(v) if count > 1 else [v])
+        w.data(ids[topic], (t_us, *flat))
+    w.close()
 
 
 def write_mcap(flight: dict, path, *, imu_every: int = 1, motors_every: int = 2,
