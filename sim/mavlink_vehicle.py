@@ -54,6 +54,7 @@ import json
 import math
 import os
 import select
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -63,6 +64,8 @@ import numpy as np
 from pymavlink.dialects.v20 import development as mavlink
 
 from sim.environment import TargetEnvironment
+from sim.flight_logger import LOGGER_PARAMETERS, FlightLogger
+from sim.log_protocol import LOG_MESSAGES, LogServer
 from sim.mavlink_link import (
     API_LOCAL_PORT,
     API_REMOTE_PORT,
@@ -154,6 +157,9 @@ class SimVehicleConfig:
         stats_path: write a JSON of the run's statistics here on exit (benchmarks, tests).
         pacing: when the vehicle counts itself behind and lowers its speed factor.
         stall: a test fault that holds the loop back once, or None.
+        log_dir: where the logger writes its ULogs and the log protocol serves them from
+            (:mod:`sim.flight_logger`, :mod:`sim.log_protocol`); None: a temporary folder,
+            removed when the vehicle closes.
     """
 
     vehicle: VehicleProfile
@@ -171,6 +177,7 @@ class SimVehicleConfig:
     stats_path: Path | None = None
     pacing: PacingPolicy = field(default_factory=PacingPolicy)
     stall: Stall | None = None
+    log_dir: Path | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_factor) and 0.01 <= self.speed_factor <= 100.0):
@@ -232,7 +239,11 @@ class SimulatedVehicle:
     def __init__(self, config: SimVehicleConfig) -> None:
         self.config = config
         v = config.vehicle
-        self.table = ParameterTable(px4_defaults(v.px4_airframe), allocation_parameters(v))
+        self.table = ParameterTable(px4_defaults(v.px4_airframe),
+                                    allocation_parameters(v) | LOGGER_PARAMETERS)
+        self._log_tmp = (None if config.log_dir else
+                         tempfile.TemporaryDirectory(prefix="rcac-sim-logs-"))
+        self.logger = FlightLogger(config.log_dir or self._log_tmp.name)
         self.params = ParameterServer(self.table, config.refuse_parameters,
                                       on_change=self._parameter_changed)
         self.model = VehicleModel(v, config.environment, config.seed, config.start_ned_m,
@@ -250,12 +261,14 @@ class SimulatedVehicle:
         rng = np.random.default_rng([config.seed, 7])
         self.links: dict[str, Link] = {}
         self.streams: dict[str, _Streams] = {}
+        self.log_servers: dict[str, LogServer] = {}
         try:
             for name, rates in (("gcs", GCS_RATES_HZ), ("api", API_RATES_HZ)):
                 local, remote = config.ports[name]
                 self.links[name] = Link(name, (config.bind_address, local),
                                         (config.remote_address, remote), config.faults, rng)
                 self.streams[name] = _Streams(rates)
+                self.log_servers[name] = LogServer(self.logger)
         except OSError:
             self.close()
             raise
@@ -308,6 +321,9 @@ class SimulatedVehicle:
     def close(self) -> None:
         for link in self.links.values():
             link.close()
+        self.logger.close()
+        if self._log_tmp is not None:
+            self._log_tmp.cleanup()
 
     def run(self, duration_s: float | None = None) -> None:
         """The main loop, until :meth:`stop` (or ``duration_s`` of vehicle time).
@@ -411,6 +427,7 @@ class SimulatedVehicle:
         m.advance_frame()
         t = self.time_s
         self.telemetry.new_frame()
+        self.logger.frame(self, self._texts)
         for name, link in self.links.items():
             link.now = t
             due = self.streams[name].due(t)
@@ -421,6 +438,8 @@ class SimulatedVehicle:
                 if msg is not None:
                     link.send(msg)
             for msg in self.params.pending(name):
+                link.send(msg)
+            for msg in self.log_servers[name].pending():
                 link.send(msg)
             link.flush()
         self._send_statustexts()
@@ -527,6 +546,9 @@ class SimulatedVehicle:
             link.send(mavlink.MAVLink_mission_count_message(
                 msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
 
+    def _on_log(self, link: Link, msg) -> None:
+        self.log_servers[link.name].handle(msg)
+
     def _on_file_transfer(self, link: Link, msg) -> None:
         if msg.target_system not in (0, 1):
             return
@@ -559,6 +581,7 @@ class SimulatedVehicle:
         "TIMESYNC": _on_timesync,
         "MISSION_REQUEST_LIST": _on_mission_request_list,
         "FILE_TRANSFER_PROTOCOL": _on_file_transfer,
+        **dict.fromkeys(LOG_MESSAGES, _on_log),
     }
 
     # ------------------------------------------------------------------ commands
@@ -602,6 +625,8 @@ class SimulatedVehicle:
                 result = DENIED
         elif command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result, after = ACCEPTED, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        elif command == mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            result = self.logger.reboot(self, p[0])  # the logger restarts, nothing else
         self.stats["commands"].append([t, command, result])
         if after is not None:
             reply = self.telemetry.build(after)

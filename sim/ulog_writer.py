@@ -16,7 +16,8 @@ little-endian.
   P    parameter              as I, key ``int32_t NAME`` or ``float NAME``: before the first
                               A (the values at the log's start), or later (a change)
   A    subscription           ``uint8 multi_id, uint16 msg_id, name``: opens the data section
-  D    data                   ``uint16 msg_id`` then the fields packed as the format says
+  D    data                   ``uint16 msg_id`` then the fields packed as the format says,
+                              without a padding field at the end (PX4 leaves it out)
   L    logged string          ``uint8 level ('0'..'7'), uint64 timestamp, text``
   S    sync                   the 8 magic bytes 2F 73 13 20 25 0C BB 12
   O    dropout                ``uint16 duration_ms``
@@ -107,10 +108,12 @@ class Format:
         self.fields = parse_format(fields) if isinstance(fields, str) else list(fields)
         if not self.fields or self.fields[0] != Field("uint64_t", "timestamp"):
             raise ValueError(f"ULog format {name!r}: the first field must be uint64_t timestamp")
-        codes, self.names, self._pad = "", [], []
-        for f in self.fields:
+        codes, self.names = "", []
+        last = len(self.fields) - 1
+        for i, f in enumerate(self.fields):
             if f.name.startswith("_padding"):
-                codes += f"{f.count}x"
+                if i < last:  # PX4 leaves out a padding at the end (pyulog expects that)
+                    codes += f"{f.count}x"
                 continue
             code = TYPE_CODES[f.ftype]
             if f.ftype == "char" and f.count > 1:
