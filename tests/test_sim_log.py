@@ -101,9 +101,20 @@ def test_ulog_writer_rejects_what_ulog_cannot_hold(tmp_path):
 
 
 def _vehicle(tmp_path: Path, parameters: dict | None = None, vehicle=X500, **config):
+    """A vehicle not started (its frames run by :func:`_fly`); its ports are bound all the
+    same, so on a machine shared with other test runs a port taken meanwhile means another
+    try."""
     first = first_test_instance()
-    v = SimulatedVehicle(SimVehicleConfig(vehicle, boot_s=0.3, log_dir=tmp_path / "logs",
-                                          instance=free_instance(first, first + 4), **config))
+    for attempt in range(5):
+        try:
+            v = SimulatedVehicle(SimVehicleConfig(
+                vehicle, boot_s=0.3, log_dir=tmp_path / "logs",
+                instance=free_instance(first, first + 4), **config))
+            break
+        except OSError:
+            if attempt == 4:
+                raise
+            time.sleep(0.2)
     for name, value in (parameters or {}).items():
         v.table.set(name, value)
     return v
@@ -371,11 +382,16 @@ LIST_CRC = mavlink.MAVLink_log_request_list_message.crc_extra
 DATA_CRC = mavlink.MAVLink_log_request_data_message.crc_extra
 
 
-def _replies(sock, kinds, timeout: float = 1.5) -> list:
+def _replies(sock, kinds, timeout: float = 1.5, want: int | None = None) -> list:
+    """The messages of ``kinds`` that arrive within ``timeout`` (or once ``want`` came, and
+    a little longer, to see that no more come)."""
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     out, end = [], time.monotonic() + timeout
     while time.monotonic() < end:
+        if want is not None and len(out) >= want:
+            end = min(end, time.monotonic() + 0.2)
+            want = None
         sock.settimeout(max(0.01, end - time.monotonic()))
         try:
             data = sock.recv(65536)
@@ -395,7 +411,7 @@ def test_log_protocol_on_the_wire_truncated_and_garbled(tmp_path):
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", 0))
         try:
-            time.sleep(1.2)
+            time.sleep(0.5)
             kinds = ("LOG_ENTRY", "LOG_DATA")
             lst = mavlink.MAVLINK_MSG_ID_LOG_REQUEST_LIST
             full = struct.pack("<HHBB", 0, 0xFFFF, 1, 1)
@@ -404,26 +420,26 @@ def test_log_protocol_on_the_wire_truncated_and_garbled(tmp_path):
             sock.sendto(bytes(garbled), remote)
             assert _replies(sock, kinds, 0.6) == []
             sock.sendto(_frame(lst, full, LIST_CRC, 1), remote)
-            (e1,) = _replies(sock, kinds)
+            (e1,) = _replies(sock, kinds, want=1)
             assert (e1.id, e1.num_logs, e1.last_log_num) == (0, 1, 0) and e1.size > 0
-            time.sleep(1.2)  # the log grows; a new list shows it
+            time.sleep(1.1)  # the log grows (flushed every second); a new list shows it
             sock.sendto(_frame(lst, full, LIST_CRC, 2), remote)
-            (e2,) = _replies(sock, kinds)
+            (e2,) = _replies(sock, kinds, want=1)
             assert e2.size > e1.size
             # LOG_REQUEST_DATA cut after ofs: count and id read as 0 -> one LOG_DATA of 0
             data = mavlink.MAVLINK_MSG_ID_LOG_REQUEST_DATA
             sock.sendto(_frame(data, struct.pack("<I", 180), DATA_CRC, 3), remote)
-            (d,) = _replies(sock, kinds)
+            (d,) = _replies(sock, kinds, want=1)
             assert (d.id, d.ofs, d.count) == (0, 180, 0)
             # cut after count (id 0, targets 0 dropped as trailing zeros): served
             sock.sendto(_frame(data, struct.pack("<II", 0, 200), DATA_CRC, 4), remote)
-            got = _replies(sock, kinds)
+            got = _replies(sock, kinds, want=3)
             assert [(m.ofs, m.count) for m in got] == [(0, 90), (90, 90), (180, 20)]
             head = b"".join(bytes(m.data[:m.count]) for m in got)
             assert head[:7] == b"ULog\x01\x12\x35"
             # a truncated LOG_REQUEST_LIST (end dropped: 0..0) on the old snapshot: one entry
             sock.sendto(_frame(lst, b"", LIST_CRC, 5), remote)
-            assert [(m.id, m.num_logs) for m in _replies(sock, kinds)] == [(0, 1)]
+            assert [(m.id, m.num_logs) for m in _replies(sock, kinds, want=1)] == [(0, 1)]
         finally:
             sock.close()
 
@@ -520,3 +536,17 @@ def test_mavsdk_downloads_the_flight_log(tmp_path):
     assert data.motors.rate_hz == pytest.approx(500.0, rel=0.01)
     assert data.airborne and data.airborne_s() > 1.0
     assert math.isclose(data.duration_s, (u.last_timestamp - u.start_timestamp) / 1e6)
+
+
+def test_sim_vehicle_log_dir_option(tmp_path, monkeypatch, capsys):
+    from rcac_companion.cli import main
+
+    seen = {}
+    monkeypatch.setattr("sim.mavlink_vehicle.run_vehicle",
+                        lambda config, **kw: seen.setdefault("log_dir", config.log_dir))
+    assert main(["sim-vehicle", "--log-dir", str(tmp_path / "logs")]) == 0
+    assert seen["log_dir"] == tmp_path / "logs" and (tmp_path / "logs").is_dir()
+    (tmp_path / "file").write_text("x")
+    assert main(["sim-vehicle", "--log-dir", str(tmp_path / "file" / "sub")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--log-dir" in err[0]

@@ -75,6 +75,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     default=0.0, help=argparse.SUPPRESS)
     sv.add_argument("--stats", type=Path, default=None, metavar="FILE",
                     help="write the run's statistics (JSON) here on exit")
+    sv.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
+                    help="where the vehicle's logger writes its ULogs (DIR/YYYY-MM-DD/"
+                    "HH_MM_SS.ulg; SDLOG_MODE 0: arming to disarming) and serves them over "
+                    "MAVLink's log protocol (default: a temporary folder, removed on exit)")
     sv.set_defaults(func=cmd_sim_vehicle)
 
 
@@ -92,9 +96,15 @@ def cmd_sim_vehicle(args: argparse.Namespace) -> int:
                                   remote_address=args.remote, boot_s=args.boot_time,
                                   start_ned_m=args.start, faults=faults,
                                   refuse_parameters=tuple(args.refuse_param), glitch=glitch,
-                                  stats_path=args.stats)
+                                  stats_path=args.stats, log_dir=args.log_dir)
     except ValueError as exc:
         raise RcacError(str(exc)) from None
+    if args.log_dir is not None:
+        try:
+            args.log_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RcacError(f"--log-dir {args.log_dir}: cannot be used as a folder "
+                            f"({exc.strerror or exc})") from None
     unknown = [n for n in args.refuse_param if n not in _px4_names()]
     if unknown:
         raise RcacError(f"--refuse-param: unknown parameter(s) {', '.join(unknown)}")
