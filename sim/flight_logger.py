@@ -58,11 +58,18 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from sim.px4_telemetry import (
+    ORIGIN_ALT_M,
+    ORIGIN_LAT_DEG,
+    ORIGIN_LON_DEG,
+    PX4_FLIGHT_SW_VERSION,
+)
 from sim.ulog_writer import Format, ULogWriter
 
 LOGGER_PARAMETERS: dict[str, tuple[int, str]] = {
@@ -261,12 +268,10 @@ class FlightLogger:
             return
         t_s = vehicle.time_s
         unix = vehicle.boot_unix_s + t_s
-        import time as _time
-
-        tm = _time.gmtime(unix)
-        folder = self.log_dir / _time.strftime("%Y-%m-%d", tm)
+        tm = time.gmtime(unix)
+        folder = self.log_dir / time.strftime("%Y-%m-%d", tm)
         folder.mkdir(parents=True, exist_ok=True)
-        stem = _time.strftime("%H_%M_%S", tm)
+        stem = time.strftime("%H_%M_%S", tm)
         path = folder / f"{stem}.ulg"
         k = 0
         while path.exists():
@@ -317,20 +322,18 @@ class FlightLogger:
     # ------------------------------------------------------------------ per frame
     def frame(self, vehicle, texts: list[tuple[int, str]] = ()) -> None:
         """After a physics frame: start or stop on arming, write the frame's samples."""
-        import time as _time
-
-        c0 = _time.process_time()
+        c0 = time.process_time()
         if not self.booted:
             self.boot(vehicle)
         armed = bool(vehicle.commander.s.armed)
         if armed != self._was_armed:
             self._was_armed = armed
             if self._arming_changed(vehicle, armed, texts):
-                self.cpu_s += _time.process_time() - c0
+                self.cpu_s += time.process_time() - c0
                 return
         if self.writer is not None:
             self._write_frame(vehicle, texts)
-        self.cpu_s += _time.process_time() - c0
+        self.cpu_s += time.process_time() - c0
 
     def _arming_changed(self, vehicle, armed: bool, texts) -> bool:
         """Start or stop on an arming change; True when the frame was written (and the log
@@ -425,8 +428,6 @@ class FlightLogger:
         return row
 
     def _frame_topics(self, vehicle, t_s: float, t_us: int) -> None:
-        from sim.px4_telemetry import ORIGIN_ALT_M, ORIGIN_LAT_DEG, ORIGIN_LON_DEG
-
         m, c = vehicle.model, vehicle.commander
         s = c.s
         e = m.estimate
@@ -510,8 +511,6 @@ class FlightLogger:
 
     # ------------------------------------------------------------------ contents
     def _info(self, vehicle) -> dict[str, object]:
-        from sim.px4_telemetry import PX4_FLIGHT_SW_VERSION
-
         return {"ver_sw": "0" * 40, "ver_sw_release": PX4_FLIGHT_SW_VERSION,
                 "ver_hw": "RCAC_SIM", "sys_name": "PX4", "sys_os_name": "Linux",
                 "sys_toolchain": "rcac-companion sim-vehicle",

@@ -24,9 +24,12 @@ target (PX4's receiver hands every LOG_* message to the handler).
   next list). **LOG_ERASE**: the snapshot is dropped and every log deleted (the one being
   written too: its file is unlinked, as on PX4, and what is written after is lost).
 
-Sending: at most :data:`BYTES_PER_FRAME` of LOG_ENTRY / LOG_DATA payload per link per
-vehicle frame (PX4 sends as much as its transmit buffer takes, up to 256 KiB a loop; a
-MAVSDK chunk is 46,080 bytes, so one chunk goes out in one frame).
+Sending: at most :data:`BYTES_PER_FRAME` of LOG_ENTRY / LOG_DATA payload per link at a time,
+first as soon as the request is handled, then each vehicle frame (PX4 sends as much as its
+transmit buffer takes, up to 256 KiB a loop of its MAVLink thread; MAVSDK 4 asks 11,520
+bytes, 128 LOG_DATA, at a time, so a request is answered whole at once). Measured with
+MAVSDK 4.1 over UDP loopback: about 1 MB/s (``benchmarks/bench_sim_log.py``), MAVSDK's
+round trip per 11,520-byte request being most of it.
 
 Truncated requests: MAVLink 2 drops trailing zero bytes of a payload and the receiver puts
 them back as zeros (PX4's decoder and pymavlink's alike), so a request cut short reads as

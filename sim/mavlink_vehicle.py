@@ -547,7 +547,10 @@ class SimulatedVehicle:
                 msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
 
     def _on_log(self, link: Link, msg) -> None:
-        self.log_servers[link.name].handle(msg)
+        server = self.log_servers[link.name]
+        server.handle(msg)
+        for reply in server.pending():  # at once, as PX4's MAVLink thread (~1 ms) would
+            link.send(reply)
 
     def _on_file_transfer(self, link: Link, msg) -> None:
         if msg.target_system not in (0, 1):

@@ -45,8 +45,12 @@ API (for ``fly identify`` and anything else that wants the vehicle's ULog after 
 The protocol (MAVLink common, as PX4 v1.15's ``mavlink_log_handler.cpp`` answers it and
 MAVSDK 4's ``log_files_impl.cpp`` asks): LOG_REQUEST_LIST 0..0xffff -> one LOG_ENTRY per log
 (``num_logs`` 0 when there is none); LOG_REQUEST_DATA (id, ofs, count) -> LOG_DATA of 90
-bytes each, MAVSDK asking 512 of them (46,080 bytes) at a time and re-asking missing ones on
-its own timeout; LOG_REQUEST_END when done or cancelled.
+bytes each, MAVSDK 4.1 asking 128 of them (11,520 bytes) at a time and re-asking missing ones
+on its own timeout; LOG_REQUEST_END when done or cancelled. Over UDP loopback from the
+simulated vehicle about 1 MB/s (``benchmarks/bench_sim_log.py``): a 90-s identification
+flight logged at full rate (about 13 MB) takes some 15 s; over a 57,600-baud telemetry radio
+(about 5 kB/s) the same log would take most of an hour, so download over USB, Wi-Fi or
+Ethernet.
 """
 
 from __future__ import annotations
