@@ -550,3 +550,14 @@ def test_sim_vehicle_log_dir_option(tmp_path, monkeypatch, capsys):
     assert main(["sim-vehicle", "--log-dir", str(tmp_path / "file" / "sub")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--log-dir" in err[0]
+
+
+def test_newest_log_is_the_latest_date_then_the_highest_id():
+    from rcac_companion.flight.log_download import LogDownloadError, LogEntry, newest
+
+    entries = [LogEntry(0, "2026-12-24T10:00:05Z", 10), LogEntry(1, "2026-12-24T09:59:59Z", 20),
+               LogEntry(2, "2026-12-24T10:00:05Z", 30), LogEntry(3, "2026-12-23T23:00:00Z", 5)]
+    assert newest(entries).id == 2  # PX4's ids are its directory order, not time order
+    assert newest(entries[:2]).id == 0
+    with pytest.raises(LogDownloadError, match="no logs"):
+        newest([])
