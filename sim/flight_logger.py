@@ -308,9 +308,7 @@ class FlightLogger:
             return
         self.writer.close()
         self.writer.file.close()
-        self.writer = None
-        if vehicle is not None:
-            vehicle.model.record_ticks = False
+        self.writer = None  # the tick record stays on: the vehicle's tick streams use it too
 
     def close(self) -> None:
         self.stop()

@@ -19,10 +19,18 @@ recorded real PX4 v1.15.2 SITL session shows (``../shared/data/px4-sitl/``):
 - COMMAND_LONG and COMMAND_INT answered with COMMAND_ACK to the sender: arm/disarm (400),
   take-off (22), land (21), return (20), DO_SET_MODE (176, and the SET_MODE message),
   SET_MESSAGE_INTERVAL (511: -1 stops, 0 restores the default; unknown ids and HEARTBEAT
-  FAILED), REQUEST_MESSAGE (512: the message, then ACCEPTED; unknown ids DENIED), the legacy
+  FAILED; rates above the frame rate for the messages of
+  :data:`sim.px4_telemetry.TICK_STREAMS`), REQUEST_MESSAGE (512: the message, then ACCEPTED;
+  unknown ids, and ACTUATOR_OUTPUT_STATUS as PX4 v1.15.2 answered, DENIED), the legacy
   REQUEST_AUTOPILOT_CAPABILITIES (520); anything else UNSUPPORTED;
 - SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with the type masks MAVSDK sends
   (position 0x9F8, velocity 0x9C7, position + velocity 0x9C0; accelerations are ignored);
+- SET_ATTITUDE_TARGET: attitude (MAVSDK's set_attitude, type mask 7: quaternion and
+  normalized thrust) or body rates (set_attitude_rate, 128): the cascade then bypasses the
+  position loops (and for rates the attitude loop); offboard entry and the offboard-loss
+  failsafe treat this stream as the position one (as PX4 does; checked against the
+  recorded session ``../shared/data/px4-sitl/offboard-attitude/``). Not modelled: the yaw
+  rate feed-forward of an attitude setpoint (PX4's yaw_sp_move_rate);
 - PING requests answered, TIMESYNC requests answered; mission, fence and rally lists reported
   empty (MISSION_COUNT 0).
 
@@ -91,7 +99,9 @@ from sim.px4_parameters import CONTROL_PARAMETERS, px4_defaults
 from sim.px4_telemetry import (
     API_RATES_HZ,
     GCS_RATES_HZ,
+    NOT_ON_REQUEST,
     ORIGIN_ALT_M,
+    TICK_STREAMS,
     Px4Telemetry,
     message_id,
     quat_to_euler,
@@ -111,6 +121,9 @@ FTP_ACK, FTP_NAK = 128, 129
 FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
 FTP_OPEN_LIST_OPS = (3, 4, 6, 11, 14, 15)  # list, open (ro, wo), create, crc32, burst read
 POSITION_IGNORE, VELOCITY_IGNORE, YAW_IGNORE = 0x7, 0x38, 0x400
+# SET_ATTITUDE_TARGET type mask (ATTITUDE_TARGET_TYPEMASK_*)
+ROLL_RATE_IGNORE, PITCH_RATE_IGNORE, YAW_RATE_IGNORE = 0x1, 0x2, 0x4
+THRUST_BODY_SET, THROTTLE_IGNORE, ATTITUDE_IGNORE = 0x20, 0x40, 0x80
 
 
 @dataclass(frozen=True)
@@ -198,12 +211,15 @@ class SimVehicleConfig:
 
 
 class _Streams:
-    """Message intervals of one link, on vehicle time."""
+    """Message intervals of one link, on vehicle time. Messages of :data:`TICK_STREAMS` are
+    scheduled per sample of their source (:meth:`tick_due`, PX4's rule), the others once per
+    frame at most (:meth:`due`)."""
 
     def __init__(self, rates_hz: dict[str, float]) -> None:
         self.default = {message_id(n): 1.0 / hz for n, hz in rates_hz.items()}
         self.interval = dict(self.default)
         self.next_due = {m: 0.0 for m in self.interval}
+        self.last_sent: dict[int, float] = {}
 
     def set_interval(self, msgid: int, interval_us: float, now: float) -> None:
         if interval_us < 0:
@@ -216,10 +232,33 @@ class _Streams:
         else:
             self.interval[msgid] = interval_us * 1e-6
         self.next_due[msgid] = now
+        self.last_sent.pop(msgid, None)
+
+    def tick_due(self, msgid: int, t: float) -> bool:
+        """Whether a new sample of a tick stream at vehicle time ``t`` is sent: as PX4's
+        MavlinkStream::update, when the time since the last send exceeds the interval less
+        30 % of the main loop's delay (here a tenth of a frame), the last send then advanced
+        by one interval (or set to ``t`` after a gap of 1.5 intervals): a stream faster than
+        its source gets every other sample (HIGHRES_IMU at 200 Hz from a 250-Hz IMU: 125
+        Hz, real PX4 123.5)."""
+        dt_set = self.interval.get(msgid)
+        if dt_set is None:
+            return False
+        last = self.last_sent.get(msgid)
+        if last is None or t < last:
+            self.last_sent[msgid] = t
+            return True
+        gap = t - last
+        if gap + 1e-9 > dt_set - 0.3 * 0.1 * FRAME_S:
+            self.last_sent[msgid] = last + dt_set if 1.5 * dt_set > gap else t
+            return True
+        return False
 
     def due(self, now: float) -> list[int]:
         out = []
         for msgid, dt in self.interval.items():
+            if msgid in TICK_STREAMS:
+                continue
             nxt = self.next_due.get(msgid, now)
             if now + 1e-9 >= nxt:
                 out.append(msgid)
@@ -424,15 +463,24 @@ class SimulatedVehicle:
         sp = c.update(t, est, m.on_ground, m.ground_contact_s, self._airborne_s)
         m.set_setpoint(sp)
         m.set_active(c.s.controller_active)
+        if self.connected and not m.record_ticks:
+            m.record_ticks = True  # the tick streams' source (HIGHRES_IMU, ATTITUDE)
         m.advance_frame()
         t = self.time_s
         self.telemetry.new_frame()
         self.logger.frame(self, self._texts)
+        samples = self.telemetry.source_samples()
         for name, link in self.links.items():
             link.now = t
-            due = self.streams[name].due(t)
+            streams = self.streams[name]
+            due = streams.due(t)
             if name not in self.connected:  # nobody there yet: heartbeats only
                 due = [m for m in due if m == mavlink.MAVLINK_MSG_ID_HEARTBEAT]
+            else:
+                for i, ts in samples:
+                    for msgid in TICK_STREAMS:
+                        if streams.tick_due(msgid, ts):
+                            link.send(self.telemetry.build_tick(msgid, i))
             for msgid in due:
                 msg = self.telemetry.build(msgid)
                 if msg is not None:
@@ -514,6 +562,38 @@ class SimulatedVehicle:
         self.pacing.setpoint(self.time_s, self.commander.s.mode is Mode.OFFBOARD)
         self.commander.offboard_setpoint(OffboardSetpoint(pos, vel, yaw, self.time_s))
 
+    def _on_attitude_target(self, link: Link, msg) -> None:
+        """SET_ATTITUDE_TARGET as PX4 v1.15's receiver reads it: an attitude unless the mask
+        ignores it (MAVSDK's set_attitude: 7), else body rates if roll and pitch rates are
+        given (set_attitude_rate: 128; an ignored yaw rate holds the rate now); the thrust
+        from ``thrust`` (or -thrust_body z with THRUST_BODY_SET; 0 if ignored)."""
+        if not self._for_us(msg):
+            return
+        mask = msg.type_mask
+        if mask & THRUST_BODY_SET:
+            thrust = -float(msg.thrust_body[2])
+        else:
+            thrust = 0.0 if mask & THROTTLE_IGNORE else float(msg.thrust)
+        q = rates = None
+        if not mask & ATTITUDE_IGNORE:
+            q = tuple(float(x) for x in msg.q)
+            if not (all(math.isfinite(x) for x in q) and sum(x * x for x in q) > 0.5):
+                return
+        elif not mask & (ROLL_RATE_IGNORE | PITCH_RATE_IGNORE):
+            w = self.model.estimate[10:13]
+            yaw_rate = float(w[2]) if mask & YAW_RATE_IGNORE else msg.body_yaw_rate
+            rates = (float(msg.body_roll_rate), float(msg.body_pitch_rate), float(yaw_rate))
+            if not all(math.isfinite(x) for x in rates):
+                return
+        else:
+            return
+        if not math.isfinite(thrust):
+            return
+        self.stats["setpoints_wall_s"].append(time.monotonic())
+        self.pacing.setpoint(self.time_s, self.commander.s.mode is Mode.OFFBOARD)
+        self.commander.offboard_setpoint(OffboardSetpoint(None, None, None, self.time_s, q,
+                                                          rates, thrust))
+
     def _on_command_long(self, link: Link, msg) -> None:
         if not self._for_us(msg):
             return
@@ -577,6 +657,7 @@ class SimulatedVehicle:
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
         "SET_POSITION_TARGET_LOCAL_NED": _on_position_target,
+        "SET_ATTITUDE_TARGET": _on_attitude_target,
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
         "SET_MODE": _on_set_mode,
@@ -622,7 +703,7 @@ class SimulatedVehicle:
                 result = ACCEPTED
         elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
             msgid = int(p[0]) if math.isfinite(p[0]) else -1
-            if self.telemetry.supports(msgid):
+            if self.telemetry.supports(msgid) and msgid not in NOT_ON_REQUEST:
                 result, after = ACCEPTED, msgid
             else:
                 result = DENIED
