@@ -409,6 +409,7 @@ def test_log_protocol_on_the_wire_truncated_and_garbled(tmp_path):
                          log_dir=tmp_path / "logs") as v:
         remote = ("127.0.0.1", v.config.ports["gcs"][0])
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         sock.bind(("127.0.0.1", 0))
         try:
             time.sleep(0.5)
@@ -422,7 +423,7 @@ def test_log_protocol_on_the_wire_truncated_and_garbled(tmp_path):
             sock.sendto(_frame(lst, full, LIST_CRC, 1), remote)
             (e1,) = _replies(sock, kinds, want=1)
             assert (e1.id, e1.num_logs, e1.last_log_num) == (0, 1, 0) and e1.size > 0
-            time.sleep(1.1)  # the log grows (flushed every second); a new list shows it
+            _replies(sock, (), 1.1)  # the log grows (flushed every second); the streams read
             sock.sendto(_frame(lst, full, LIST_CRC, 2), remote)
             (e2,) = _replies(sock, kinds, want=1)
             assert e2.size > e1.size
