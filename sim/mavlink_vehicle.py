@@ -33,6 +33,10 @@ recorded real PX4 v1.15.2 SITL session shows (``../shared/data/px4-sitl/``):
   rate feed-forward of an attitude setpoint (PX4's yaw_sp_move_rate);
 - PING requests answered, TIMESYNC requests answered; mission, fence and rally lists reported
   empty (MISSION_COUNT 0).
+- PX4's logger (:mod:`sim.flight_logger`: SDLOG_MODE, SDLOG_PROFILE, ULogs in
+  ``SimVehicleConfig.log_dir``) and the log protocol (:mod:`sim.log_protocol`:
+  LOG_REQUEST_LIST/DATA/END, LOG_ERASE); MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (246) restarts
+  the logger only (param1 1, disarmed; DENIED when armed, as PX4).
 
 Departures from PX4, for a simulator that runs faster than real time: the data-link-loss
 timeout COM_DL_LOSS_T is counted in wall seconds (clients send heartbeats at 1 Hz of wall
