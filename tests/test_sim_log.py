@@ -492,14 +492,14 @@ async def _flight_and_download(v, out: Path) -> dict:
         for server in v.log_servers.values():
             server.bytes_per_frame = 10 * 90
 
-        async def cut():
-            await asyncio.sleep(0.4)
+        async def cut():  # after the listing and its settling (0.5 s), mid-download
+            await asyncio.sleep(1.5)
             for link in v.links.values():
                 link.faults = LinkFaults(cut_at_s=v.time_s)
 
         task = asyncio.create_task(cut())
         with pytest.raises(ld.LogDownloadError, match="stalled at"):
-            await ld.download_log(ap, out, name="stalled.ulg", stall_s=1.5,
+            await ld.download_log(ap, out, name="stalled.ulg", stall_s=1.5, settle_s=0.6,
                                   show_progress=False)
         await task
         assert not (out / "stalled.ulg").exists() and not (out / "stalled.ulg.part").exists()

@@ -19,9 +19,12 @@ API (for ``fly identify`` and anything else that wants the vehicle's ULog after 
   so far); its ids are its directory order, not time order.
 - :func:`newest` ``(entries) -> LogEntry``: the latest date, ties to the highest id.
 - :func:`download_log` ``(autopilot, dest_dir, entry=None, *, timeout_s=600, stall_s=10,
-  show_progress=True, name=None) -> Path``: downloads ``entry`` (a :class:`LogEntry`, an id,
-  or None for the newest) into ``dest_dir`` (created) as ``log_<id>_<date>.ulg`` (or
-  ``name``), with a progress bar on a terminal's stderr (:mod:`rcac_companion.progress`).
+  show_progress=True, name=None, settle_s=2) -> Path``: downloads ``entry`` (a
+  :class:`LogEntry`, an id, or None for the newest) into ``dest_dir`` (created) as
+  ``log_<id>_<date>.ulg`` (or ``name``), with a progress bar on a terminal's stderr
+  (:mod:`rcac_companion.progress`). It first lists again until the log's size holds still
+  (PX4 closes the file just after disarming), for at most ``settle_s``: a log still being
+  written (SDLOG_MODE 1 or 2) is downloaded as far as it is listed then.
   The file appears only when complete (written beside it, then renamed). One-line
   :class:`LogDownloadError` when the vehicle has no logs, does not answer, the id is not
   listed, the log is empty, no data came for ``stall_s`` seconds (stalled at N %), or the
@@ -163,7 +166,8 @@ def _file_name(entry: LogEntry) -> str:
 
 async def download_log(autopilot, dest_dir: Path, entry: LogEntry | int | None = None, *,
                        timeout_s: float = 600.0, stall_s: float = 10.0,
-                       show_progress: bool = True, name: str | None = None) -> Path:
+                       show_progress: bool = True, name: str | None = None,
+                       settle_s: float = 2.0) -> Path:
     """Download one log (the newest by default) into ``dest_dir``; returns its path.
 
     See the module docstring for the errors. Timeouts are wall seconds."""
@@ -187,6 +191,7 @@ async def download_log(autopilot, dest_dir: Path, entry: LogEntry | int | None =
                 ids = ", ".join(str(e.id) for e in entries) or "none"
                 raise LogDownloadError(f"the vehicle lists no log {want} (it has: {ids})")
             chosen = found[0]
+        chosen = await _settled(plugin, chosen, settle_s, LogFilesError, LogFilesResult)
         if chosen.size_bytes <= 0:
             raise LogDownloadError(f"log {chosen.id} of the vehicle is empty (0 bytes)")
         final = dest_dir / (name or _file_name(chosen))
@@ -203,6 +208,24 @@ async def download_log(autopilot, dest_dir: Path, entry: LogEntry | int | None =
         return final
     finally:
         plugin.destroy()
+
+
+async def _settled(plugin, chosen: LogEntry, settle_s: float, LogFilesError,
+                   LogFilesResult) -> LogEntry:
+    """The entry once its size holds still between two listings half a second apart (PX4
+    may still be closing the file just after disarming), or as listed after ``settle_s``
+    (a log still being written: SDLOG_MODE 1 or 2)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < settle_s:
+        await asyncio.sleep(0.5)
+        again = [e for e in await _entries(plugin, 15.0, LogFilesError, LogFilesResult)
+                 if e.id == chosen.id]
+        if not again:
+            raise LogDownloadError(f"log {chosen.id} went from the vehicle's list")
+        if again[0].size_bytes == chosen.size_bytes:
+            return again[0]
+        chosen = again[0]
+    return chosen
 
 
 async def _download(plugin, entry: LogEntry, partial: Path, timeout_s: float, stall_s: float,
