@@ -562,3 +562,46 @@ def test_newest_log_is_the_latest_date_then_the_highest_id():
     assert newest(entries[:2]).id == 0
     with pytest.raises(LogDownloadError, match="no logs"):
         newest([])
+
+
+PX4_SITL = Path(__file__).resolve().parents[2] / "shared" / "data" / "px4-sitl"
+
+
+def _tlog(path: Path) -> list:
+    from pymavlink import mavutil
+
+    if not path.is_file():
+        pytest.skip(f"recorded PX4 session not present ({path})")
+    log = mavutil.mavlink_connection(str(path), dialect="development")
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append(m)
+    return out
+
+
+def test_recorded_log_request_gets_the_answer_real_px4_gave(tmp_path):
+    """The client's LOG_REQUEST_LIST of the real PX4 v1.15.2 SITL session, byte for byte, to a
+    vehicle logging from boot as that SITL did (SDLOG_MODE 1): one LOG_ENTRY, id 0, num_logs 1,
+    last_log_num 0, the log being written with its size so far, the file's time as time_utc."""
+    rec = PX4_SITL / "offboard-attitude"
+    request = [m for m in _tlog(rec / "session.app_to_px4.tlog")
+               if m.get_type() == "LOG_REQUEST_LIST"][0]
+    (real,) = [m for m in _tlog(rec / "session.px4_to_app.tlog")
+               if m.get_type() == "LOG_ENTRY"][:1]
+    with running_vehicle(parameters={"SDLOG_MODE": 1}, boot_s=0.3,
+                         log_dir=tmp_path / "logs") as v:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        sock.bind(("127.0.0.1", 0))
+        try:
+            time.sleep(1.2)
+            sock.sendto(request.get_msgbuf(), ("127.0.0.1", v.config.ports["api"][0]))
+            (ours,) = _replies(sock, ("LOG_ENTRY",), want=1)
+        finally:
+            sock.close()
+        size_now = v.logger.path.stat().st_size
+    assert (request.start, request.end) == (0, 0xFFFF)
+    assert (ours.id, ours.num_logs, ours.last_log_num) == \
+        (real.id, real.num_logs, real.last_log_num) == (0, 1, 0)
+    assert 0 < ours.size <= size_now
+    assert abs(ours.time_utc - time.time()) < 5.0
