@@ -80,14 +80,12 @@ def download_speed(hover_s: float, speed: float, budget: int) -> None:
 
             server.handle = counting
         size, dt = asyncio.run(_download(v, hover_s))
-    from collections import Counter
-
-    print("request sizes", Counter(requests).most_common(4))
-    full = sum(1 for c in requests if c == 46080)
+    chunk = max(set(requests), key=requests.count) if requests else 0
+    others = sum(1 for c in requests if c != chunk)
     print(f"download: {size / 1e6:.2f} MB in {dt:.2f} s = {size / dt / 1e6:.2f} MB/s over UDP "
           f"loopback (speed factor {speed:g}, {budget} bytes per frame); {len(requests)} "
-          f"LOG_REQUEST_DATA, {len(requests) - full} of them for missing bins or the last "
-          "chunk")
+          f"LOG_REQUEST_DATA of {chunk} bytes (MAVSDK's chunk) and {others} others (missing "
+          "bins, the last chunk)")
 
 
 def main(argv=None) -> int:

@@ -195,6 +195,12 @@ class _Interval:
         return True
 
 
+def _due(subs: dict[str, _Interval], name: str, t_us: int) -> bool:
+    """Whether topic ``name`` (if logged) takes a sample at ``t_us``."""
+    sub = subs.get(name)
+    return sub is not None and sub.take(t_us)
+
+
 @dataclass(frozen=True)
 class LogFile:
     """A finished or open log: ``path``, ``open`` (being written)."""
@@ -356,6 +362,11 @@ class FlightLogger:
             i = self._ids[name] = self.writer.add_logged(name)
         return i
 
+    def _put_taken(self, name: str, values) -> None:
+        """Write a sample whose interval check (:func:`_due`) passed."""
+        self.writer.data(self._id(name), values)
+        self.samples += 1
+
     def _put(self, name: str, t_us: int, values) -> None:
         sub = self._subs.get(name)
         if sub is None or not sub.take(t_us):
@@ -372,28 +383,40 @@ class FlightLogger:
             w.logging(t_us, text, min(max(int(severity), 0), 7))
         ticks = m.tick_samples
         att = m.tick_attitude
-        n = m.vehicle.rotors.count
+        n = min(m.vehicle.rotors.count, 12)  # actuator_motors holds 12
         dt_us = int(round(1e6 / m.environment.rate_loop_hz))
         if ticks.shape[0] == 0:  # no tick record (the first frame): the frame's end
             ticks = self._frame_row(m)[None, :]
             att = m.estimate[6:10][None, :]
-        for row, q in zip(ticks, att):
-            tu = int(round(row[0] * 1e6))
-            gyro, acc, rate = row[1:4], row[4:7], row[7:10]
-            rate_sp, torque, thrust = row[10:13], row[13:16], float(row[16])
-            if self._prev_rates is None or row[0] <= self._prev_rates_t:
-                deriv = (0.0, 0.0, 0.0)
+        subs = self._subs
+        put = self._put_taken
+        pad = [math.nan] * (12 - n)
+        prev, prev_t = self._prev_rates, self._prev_rates_t
+        for row, q in zip(ticks.tolist(), att.tolist()):  # Python floats: cheaper per use
+            t = row[0]
+            tu = int(round(t * 1e6))
+            rate = row[7:10]
+            thrust = row[16]
+            if prev is None or t <= prev_t:
+                deriv = [0.0, 0.0, 0.0]
             else:
-                deriv = tuple((rate - self._prev_rates) / (row[0] - self._prev_rates_t))
-            self._prev_rates, self._prev_rates_t = rate.copy(), float(row[0])
-            self._put("sensor_combined", tu, (tu, *gyro, dt_us, 0, *acc, dt_us, 0, 0, 1, 1))
-            self._put("vehicle_angular_velocity", tu, (tu, tu, *rate, *deriv))
-            self._put("vehicle_rates_setpoint", tu, (tu, *rate_sp, 0.0, 0.0, -thrust, False))
-            self._put("vehicle_torque_setpoint", tu, (tu, tu, *torque))
-            self._put("vehicle_thrust_setpoint", tu, (tu, tu, 0.0, 0.0, -thrust))
-            control = [*row[17:17 + n]] + [math.nan] * (12 - n)
-            self._put("actuator_motors", tu, (tu, tu, *control[:12], 0))
-            self._put("vehicle_attitude", tu, (tu, tu, *q, 0.0, 0.0, 0.0, 0.0, 0))
+                deriv = [(a - b) / (t - prev_t) for a, b in zip(rate, prev)]
+            prev, prev_t = rate, t
+            if _due(subs, "sensor_combined", tu):
+                put("sensor_combined", (tu, *row[1:4], dt_us, 0, *row[4:7], dt_us, 0, 0, 1, 1))
+            if _due(subs, "vehicle_angular_velocity", tu):
+                put("vehicle_angular_velocity", (tu, tu, *rate, *deriv))
+            if _due(subs, "vehicle_rates_setpoint", tu):
+                put("vehicle_rates_setpoint", (tu, *row[10:13], 0.0, 0.0, -thrust, False))
+            if _due(subs, "vehicle_torque_setpoint", tu):
+                put("vehicle_torque_setpoint", (tu, tu, *row[13:16]))
+            if _due(subs, "vehicle_thrust_setpoint", tu):
+                put("vehicle_thrust_setpoint", (tu, tu, 0.0, 0.0, -thrust))
+            if _due(subs, "actuator_motors", tu):
+                put("actuator_motors", (tu, tu, *row[17:17 + n], *pad, 0))
+            if _due(subs, "vehicle_attitude", tu):
+                put("vehicle_attitude", (tu, tu, *q, 0.0, 0.0, 0.0, 0.0, 0))
+        self._prev_rates, self._prev_rates_t = prev, prev_t
         self._frame_topics(vehicle, t_s, t_us)
         if t_s >= self._next_param_check:
             self._next_param_check = t_s + PARAM_CHECK_S

@@ -125,6 +125,10 @@ class Format:
                               [f"{f.name}[{i}]" for i in range(f.count)])
         self.struct = struct.Struct("<" + codes)
         self.size = self.struct.size
+        # a whole D message: header (size, 'D'), msg_id, then the fields
+        self.data_struct = struct.Struct("<HBH" + codes)
+        if self.size + 2 > 0xFFFF:
+            raise ValueError(f"ULog format {name!r}: {self.size} bytes is too large")
 
     def definition(self) -> bytes:
         """The F message."""
@@ -213,7 +217,9 @@ class ULogWriter:
     def data(self, msg_id: int, values: Sequence) -> None:
         """A D message: ``values`` in the format's field order (timestamp [us] first)."""
         fmt = self._id_format[msg_id]
-        self._write(message(b"D", struct.pack("<H", msg_id) + fmt.pack(values)))
+        raw = fmt.data_struct.pack(fmt.size + 2, 0x44, msg_id, *values)  # 0x44: 'D'
+        self.file.write(raw)
+        self.bytes_written += len(raw)
 
     def data_raw(self, msg_id: int, packed: bytes) -> None:
         """A D message whose fields are already packed (``Format.pack``)."""
