@@ -3,12 +3,12 @@
 API (for ``fly identify`` and anything else that wants the vehicle's ULog after a flight)::
 
     from rcac_companion.flight.log_download import (
-        LogDownloadError, LogEntry, LoggingChange, download_log, list_logs,
-        restore_logging, set_identification_logging)
+        LogDownloadError, LogEntry, LoggingChange, download_log, list_logs, newest,
+        reboot, restore_logging, set_identification_logging)
 
     change = await set_identification_logging(autopilot)   # before arming
     if change.reboot_required:        # PX4 reads SDLOG_PROFILE at boot only
-        ...                           # reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN 1) or say so
+        await reboot(autopilot)       # or fly with the old rates and say so
     ... fly, land, disarm ...
     path = await download_log(autopilot, out_dir)           # the newest log -> Path
     await restore_logging(autopilot, change)                # SDLOG_PROFILE as it was
@@ -40,10 +40,16 @@ API (for ``fly identify`` and anything else that wants the vehicle's ULog after 
 - :func:`restore_logging` ``(autopilot, change) -> None``: writes ``change.before`` back if
   it was changed (again effective after a reboot).
 - :func:`reboot` ``(autopilot, timeout_s=60) -> None``: MAVSDK's reboot (command 246, param
-  1 = 1, refused while armed), then waits until the vehicle answers parameter reads again.
+  1 = 1, refused while armed), then waits until the vehicle answers parameter reads again
+  (at least 2 s).
 
 ``autopilot`` is :class:`rcac_companion.flight.connection.Autopilot` (anything with
-``.system``, MAVSDK's asyncio System, and ``.param``, its ParamAsync).
+``.system``, MAVSDK's asyncio System, ``.param``, its ParamAsync, and ``.action``).
+
+The simulated vehicle (``sim-vehicle``, :mod:`sim.flight_logger`, :mod:`sim.log_protocol`)
+behaves as PX4 here: SDLOG_MODE 0 and SDLOG_PROFILE 1 by default, read at its boot; the
+reboot command restarts its logger at once (and nothing else: the link stays up), so
+``reboot_required`` is as true for it as for PX4.
 
 The protocol (MAVLink common, as PX4 v1.15's ``mavlink_log_handler.cpp`` answers it and
 MAVSDK 4's ``log_files_impl.cpp`` asks): LOG_REQUEST_LIST 0..0xffff -> one LOG_ENTRY per log
