@@ -445,6 +445,8 @@ class SimulatedVehicle:
         doc["run_wall_s"] = time.monotonic() - wall0
         doc["run_cpu_s"] = time.process_time() - cpu0
         doc["pacing"] = self.pacing.summary()
+        doc["logger"] = {"files": [str(f) for f in self.logger.files],
+                         "cpu_s": self.logger.cpu_s, "samples": self.logger.samples}
         tmp = Path(str(path) + ".tmp")
         tmp.write_text(json.dumps(doc))
         os.replace(tmp, path)

@@ -509,9 +509,15 @@ async def _flight_and_download(v, out: Path) -> dict:
 
 
 def test_mavsdk_downloads_the_flight_log(tmp_path):
-    with running_vehicle(speed_factor=4.0, boot_s=0.5, log_dir=tmp_path / "vehicle") as v:
+    stats = tmp_path / "stats.json"
+    with running_vehicle(speed_factor=4.0, boot_s=0.5, log_dir=tmp_path / "vehicle",
+                         stats_path=stats) as v:
         doc = asyncio.run(_flight_and_download(v, tmp_path / "out"))
         on_vehicle = v.logger.files[0]
+    import json
+
+    logger_stats = json.loads(stats.read_text())["logger"]
+    assert logger_stats["files"] == [str(on_vehicle)] and logger_stats["samples"] > 1000
     change = doc["change"]
     assert (change.before, change.after, change.changed, change.reboot_required) == \
         (1, 25, True, True)
