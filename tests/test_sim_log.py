@@ -611,3 +611,32 @@ def test_recorded_log_request_gets_the_answer_real_px4_gave(tmp_path):
         (real.id, real.num_logs, real.last_log_num) == (0, 1, 0)
     assert 0 < ours.size <= size_now
     assert abs(ours.time_utc - time.time()) < 5.0
+
+
+@pytest.mark.parametrize("profile", [1 | 8 | 16, 1])
+def test_identify_fits_the_vehicle_from_its_own_log(tmp_path, profile):
+    """identify on the vehicle's own ULog of a take-off, hover and landing (the log only; the
+    mass given): at full rate it finds the x500's thrust coefficient, roll/pitch inertia
+    and motor lag; with the default profile (motors at 10 Hz, torque at 50 Hz) the fit is
+    refused as poor, which is why ``fly identify`` sets SDLOG_PROFILE."""
+    from rcac_companion.identification.data import IdentificationError
+    from rcac_companion.identification.identify import identify
+
+    v = _vehicle(tmp_path, {"SDLOG_PROFILE": profile})
+    try:
+        _fly(v, 20.0, land_at=(12.0,))
+        path = v.logger.files[0]
+    finally:
+        v.close()
+    if profile == 1:
+        with pytest.raises(IdentificationError, match="the fit is poor"):
+            identify([path], mass_kg=X500.mass_kg)
+        return
+    result = identify([path], mass_kg=X500.mass_kg)
+    got, r = result.profile, X500.rotors
+    assert got.rotors.thrust_coefficient == pytest.approx(r.thrust_coefficient, rel=0.03)
+    for i in (0, 1):
+        assert got.inertia_kg_m2[i] == pytest.approx(X500.inertia_kg_m2[i], rel=0.05)
+    tau = got.rotors.time_constant_up_s
+    assert r.time_constant_up_s <= tau <= r.time_constant_down_s  # one lag for both ways
+    assert got.px4_airframe["MPC_THR_HOVER"] == pytest.approx(0.6, abs=0.03)
