@@ -57,7 +57,6 @@ logs that the vehicle has no source for (estimator internals, battery, RC, ...) 
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -309,7 +308,7 @@ class FlightLogger:
         self.writer.logging(t_us, f"[logger] {path.relative_to(self.log_dir)}")
 
     def stop(self, vehicle=None) -> None:
-        """Close the open log (if any)."""
+        """Close the open log (if any); ``vehicle`` is not needed (kept for symmetry)."""
         if self.writer is None:
             return
         self.writer.close()
@@ -559,10 +558,3 @@ class FlightLogger:
                     out.append(LogFile(f, self.writer is not None and f == self.path))
         return out
 
-
-def log_size(path: Path) -> int:
-    """A file's size on disk [bytes] (0 when it is gone)."""
-    try:
-        return os.stat(path).st_size
-    except OSError:
-        return 0
