@@ -42,7 +42,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Connect to the vehicle (a simulated PX4 started here unless --connect), "
         "back up and upload the mapped gains with read-back and rollback, take off, fly the "
         "mission in offboard mode, land; every flight recorded to MCAP.")
-    fly.add_argument("mission", help="waypoint, helix or the path of a mission .toml file")
+    fly.add_argument("mission", help="waypoint, helix, identify (the identification flight: "
+                     "excitation, recorded, then identify) or the path of a mission .toml file")
     add_parameter_source(fly)
     add_connect(fly)
     fly.add_argument("--speed-factor", type=speed_factor_type, default=1.0, metavar="F",
@@ -81,7 +82,41 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     fly.add_argument("--seed", type=seed_type, default=0,
                      help=f"the simulated vehicle's noise seed (default 0; 0 to {MAX_SEED})")
     fly.add_argument("--json", action="store_true", help="print the summary as JSON")
+    ident = fly.add_argument_group("fly identify")
+    ident.add_argument("--tilt-limit", type=number_type(float, 5.0, True, "a number of degrees",
+                                                        "at least 5", 45.0, " deg"),
+                       default=20.0, metavar="DEG",
+                       help="abort (Hold, land) above this tilt; every attitude command stays "
+                       "within half of it (default 20)")
+    ident.add_argument("--excitation", choices=("multistep", "chirp"), default="multistep",
+                       help="roll, pitch and yaw inputs: 3-2-1-1 multi-steps and their mirror "
+                       "(default) or short chirps")
+    ident.add_argument("--amplitude", type=number_type(float, 0.0, False, "a number of degrees",
+                                                       "positive", 15.0, " deg"),
+                       default=6.0, metavar="DEG",
+                       help="roll and pitch step height (default 6 deg)")
+    ident.add_argument("--altitude", type=number_type(float, 1.0, True, "a number of metres",
+                                                      "at least 1", 20.0, " m"),
+                       default=3.0, metavar="M", help="height of the flight (default 3 m)")
+    ident.add_argument("--out", type=Path, default=None, metavar="PATH",
+                       help="vehicle file identify writes (default: beside the recording, "
+                       "<recording>.toml)")
+    ident.add_argument("--mass", type=number_type(float, 0.0, False, "a number of kilograms",
+                                                  "a positive mass in kg", 1000.0, " kg"),
+                       default=None, metavar="KG",
+                       help="the vehicle's mass for identify (default: the base profile's)")
+    ident.add_argument("--base", default=None, metavar="NAME|PATH",
+                       help="identify's base profile (default: x500's numbers on the "
+                       "vehicle's CA_* geometry)")
+    ident.add_argument("--force", action="store_true",
+                       help="write the vehicle file even when the fit is poor")
+    ident.add_argument("--no-log-download", action="store_true",
+                       help="do not fetch the autopilot's ULog after landing (identify on the "
+                       "recording)")
     fly.set_defaults(func=cmd_fly)
+
+
+IDENTIFY_ONLY = ("out", "mass", "base", "force")
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
@@ -92,6 +127,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from rcac_companion.missions import load_mission
     from rcac_companion.paths import logs_dir
 
+    if args.mission == "identify":
+        return cmd_fly_identify(args)
+    given = [f"--{k}" for k in IDENTIFY_ONLY if getattr(args, k) not in (None, False)]
+    if given:
+        raise RcacError(f"{', '.join(given)}: only for fly identify")
     mission = load_mission(args.mission)
     vehicle = vehicle_profile(args.vehicle)
     if args.connect is not None:
@@ -140,3 +180,121 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"rcac-companion: error: flight aborted: {summary['reason']}", file=sys.stderr)
         return EXIT_FAILURE
     return 0
+
+
+def cmd_fly_identify(args: argparse.Namespace) -> int:
+    """``fly identify``: the identification flight (rcac_companion.flight.
+    identification_flight), then ``identify`` on its ULog when one was fetched, else on its
+    recording; the vehicle file beside the recording (or ``--out``)."""
+    from rcac_companion.cli.identify import _name, _print
+    from rcac_companion.flight.connection import parse_connection_url
+    from rcac_companion.flight.display import print_flight_summary
+    from rcac_companion.flight.identification_flight import (
+        ExcitationPlan,
+        IdentificationFlight,
+        identification_mission,
+    )
+    from rcac_companion.flight.offboard_flight import FlightPlan, Geofence
+    from rcac_companion.flight.session import FlyRequest, ParameterSource, flight_stem, fly_session
+    from rcac_companion.paths import logs_dir
+
+    vehicle = vehicle_profile(args.vehicle)
+    if args.connect is not None:
+        parse_connection_url(args.connect)
+    if args.no_record:
+        raise RcacError("fly identify records the flight (the fit reads it): --no-record "
+                        "is not for it")
+    excitation = ExcitationPlan(attitude_deg=args.amplitude, tilt_limit_deg=args.tilt_limit,
+                                kind=args.excitation, altitude_m=args.altitude)
+    excitation.check()
+    mission = identification_mission(excitation)
+    plan = FlightPlan(mission, duration_s=excitation.estimated_flight_s(), settle_s=0.0,
+                      rate_hz=args.rate, speed_factor=args.speed_factor,
+                      max_error_m=args.max_error, geofence=Geofence(*args.geofence))
+    if args.gains is not None or args.params is not None:
+        source = parameter_source(args, vehicle)
+    else:
+        source = ParameterSource("set", "the vehicle's own gains", {})
+    stem = flight_stem(logs_dir(), mission.name)
+    record_path = args.record or stem.with_suffix(".mcap")
+    check_writable_folder(record_path.parent)
+    if record_path.exists():
+        raise RcacError(f"--record {record_path}: exists (a recording is never overwritten)")
+    out = args.out or record_path.with_suffix(".toml")
+    if out.is_dir():
+        raise RcacError(f"--out {out}: is a folder; it names the vehicle file")
+    check_writable_folder(out.parent)
+    say = stderr_say(args)
+    fetch = None if args.no_log_download else _log_fetcher(stem, say)
+
+    def factory(ap, flight_plan, observers, stop, display):
+        return IdentificationFlight(ap, flight_plan, excitation, observers, stop, display,
+                                    fetch_log=fetch)
+
+    req = FlyRequest(plan=plan, source=source, vehicle=vehicle, connect_url=args.connect,
+                     out_stem=stem, record=True, record_path=record_path, rerun=args.rerun,
+                     dry_run=args.dry_run, restore_after=args.restore_after,
+                     allow_out_of_range=args.allow_out_of_range, link_loss=args.link_loss,
+                     health_timeout_s=args.health_timeout,
+                     connect_timeout_s=args.connect_timeout,
+                     sim_args=["--seed", str(args.seed)], say=say, flight_factory=factory)
+    summary = run_async(fly_session(req))
+    doc: dict = {"flight": summary, "identification": None}
+    code = 0
+    if summary["result"] == "dry-run":
+        from rcac_companion.cli.tables import print_parameter_diff
+
+        if args.json:
+            print(json.dumps(json_safe(doc), indent=2))
+        else:
+            print_parameter_diff(summary["diff"], summary["parameters"])
+        return 0
+    if not args.json:
+        print_flight_summary(summary)
+    if summary["result"] != "completed":
+        print(f"rcac-companion: error: flight aborted: {summary['reason']}; not identified",
+              file=sys.stderr)
+        code = EXIT_FAILURE
+    else:
+        code = _identify_after(args, summary, out, doc, say, _name, _print)
+    if args.json:
+        print(json.dumps(json_safe(doc), indent=2))
+    return code
+
+
+def _identify_after(args, summary: dict, out: Path, doc: dict, say, name_of, print_result
+                    ) -> int:
+    """identify on the fetched ULog, else the recording; the file written, the result in
+    ``doc``; an identification that refuses is one line and EXIT_FAILURE."""
+    from rcac_companion.identification.identify import identify
+
+    ulog = ((summary.get("identification") or {}).get("ulog") or {}).get("path")
+    log = Path(ulog) if ulog else Path(summary["recording"])
+    say(f"identify on {log} ({'the autopilot ULog' if ulog else 'the flight recording'})")
+    try:
+        result = identify([log], base=args.base, mass_kg=args.mass, name=name_of(out),
+                          force=args.force)
+    except RcacError as exc:
+        print(f"rcac-companion: error: identify {log}: {exc}", file=sys.stderr)
+        doc["identification"] = {"log": str(log), "error": str(exc)}
+        return EXIT_FAILURE
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(result.text, encoding="utf-8")
+    doc["identification"] = result.as_json() | {"out": str(out), "log": str(log)}
+    if not args.json:
+        print_result(result, out, [])
+    return 0
+
+
+def _log_fetcher(stem: Path, say):
+    """The ULog download after landing (rcac_companion.flight.log_download), or None where
+    that module is not there."""
+    try:
+        from rcac_companion.flight import log_download
+    except ImportError:
+        return None
+
+    async def fetch(ap, flight) -> dict:
+        return await log_download.fetch_flight_log(ap, stem.parent, stem.name, say=say)
+
+    return fetch

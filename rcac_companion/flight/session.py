@@ -226,6 +226,10 @@ class FlyRequest:
     connect_timeout_s: float = 20.0
     sim_args: list[str] = field(default_factory=list)
     say: object = print
+    # another flight than OffboardFlight (same arguments; fly identify), and parameters it
+    # sets for itself (backed up, uploaded and restored as the other flight parameters)
+    flight_factory: object = None
+    extra_flight_parameters: dict[str, float] = field(default_factory=dict)
 
 
 def flight_stem(logs: Path, mission_name: str) -> Path:
@@ -332,6 +336,7 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
         for line in await check_airframe(params, req.vehicle):
             say(line)
         safety = flight_parameters(req.link_loss, req.plan.mission.start_altitude_m)
+        safety |= req.extra_flight_parameters
         targets = {**req.source.values, **safety}
         current = await params.read_many(list(targets))
         backup_file = req.out_stem.with_name(req.out_stem.name + "-backup.params")
@@ -386,7 +391,8 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         live = _LiveAdapter(req.rerun, req.plan)
         observers.append(live)
     display = FlightDisplay(enabled=req.say is not None)
-    flight = OffboardFlight(ap, req.plan, observers, stop, display.update)
+    flight = (req.flight_factory or OffboardFlight)(ap, req.plan, observers, stop,
+                                                    display.update)
     flight_ref.append(flight)
     try:
         with display:
@@ -504,6 +510,7 @@ def _outcome_json(o: FlightOutcome) -> dict:
         "setpoints_sent": o.setpoints_sent, "origin_ned_m": o.origin_ned_m,
         "timing": o.timing,
         "events": [{"t_s": round(t, 3), "level": lv, "text": tx} for t, lv, tx in o.events],
+        **getattr(o, "extra", {}),
     }
 
 

@@ -43,6 +43,25 @@ if TYPE_CHECKING:
 
 Vector = Sequence[float] | np.ndarray  # three (or four, for a quaternion) floats
 
+# the identification channels (``fly identify``; read by rcac_companion.identification.data),
+# registered when first written so that other recordings do not carry them empty
+IMU_COLUMNS = (
+    ("t_s", "vehicle time since the recorder started [s]"),
+    ("gx_rad_s", "body rate about x (forward) [rad/s]"), ("gy_rad_s", "about y (right)"),
+    ("gz_rad_s", "about z (down)"),
+    ("ax_m_s2", "specific force along body x [m/s^2]"), ("ay_m_s2", "along y"),
+    ("az_m_s2", "along z (about -g in hover)"),
+)
+ATTITUDE_SP_COLUMNS = (
+    ("t_s", "vehicle time since the recorder started [s]"),
+    ("qw", "attitude setpoint body FRD -> NED, w"), ("qx", "x"), ("qy", "y"), ("qz", "z"),
+    ("roll_rate_rad_s", "body rate setpoint about x [rad/s], null if not set"),
+    ("pitch_rate_rad_s", "about y"), ("yaw_rate_rad_s", "about z"),
+    ("thrust", "normalized collective thrust setpoint [0, 1]"),
+)
+LAZY_SCHEMAS = {"/samples/imu": "rcac.ImuSamples",
+                "/samples/attitude_setpoint": "rcac.AttitudeSetpointSamples"}
+
 
 class RecorderError(RcacError):
     """The recording cannot be started or written."""
@@ -194,6 +213,54 @@ class FlightRecorder:
         tx, ty, tz = (float(v) for v in torque_frd_n_m)
         self._add("/samples/actuation", (self._time(t_s), float(thrust_n), tx, ty, tz))
         self._tick()
+
+    # -- identification channels (registered on first use) ---------------------------------
+
+    def imu(self, t_s: float, gyro_frd_rad_s: Vector, accel_frd_m_s2: Vector) -> None:
+        """The IMU at vehicle time ``t_s`` [s] (``/samples/imu``): body rates FRD [rad/s] and
+        specific force FRD [m/s^2] (about (0, 0, -g) in hover), as the autopilot sent them
+        (HIGHRES_IMU)."""
+        gx, gy, gz = (float(v) for v in gyro_frd_rad_s)
+        ax, ay, az = (float(v) for v in accel_frd_m_s2)
+        self._add_lazy("/samples/imu", IMU_COLUMNS, (self._time(t_s), gx, gy, gz, ax, ay, az))
+
+    def motors(self, t_s: float, commands: Vector) -> None:
+        """Motor commands [0, 1] in PX4's motor order at ``t_s`` [s] (``/samples/motors``,
+        columns u0..u{n-1}; n fixed by the first call)."""
+        u = tuple(float(v) for v in commands)
+        topic = "/samples/motors"
+        if topic not in self._samples:
+            cols = (("t_s", "vehicle time since the recorder started [s]"),
+                    *((f"u{i}", f"motor {i} command, normalized [0, 1]")
+                      for i in range(len(u))))
+            self._register_samples(topic, "rcac.MotorSamples", cols)
+        if len(u) != len(self._samples[topic].keys) - 1:
+            raise ValueError(f"{topic}: {len(self._samples[topic].keys) - 1} motors, got "
+                             f"{len(u)}")
+        self._add(topic, (self._time(t_s), *u))
+        self._tick()
+
+    def attitude_setpoint(self, t_s: float, quaternion_wxyz: Vector,
+                          body_rates_frd_rad_s: Vector | None, thrust: float) -> None:
+        """An attitude setpoint sent at ``t_s`` [s] (``/samples/attitude_setpoint``):
+        quaternion (w, x, y, z) body FRD -> NED, body rates FRD [rad/s] (None: not set,
+        NaN), normalized collective thrust [0, 1]."""
+        qw, qx, qy, qz = (float(v) for v in quaternion_wxyz)
+        p, q, r = _triple_or_nan(body_rates_frd_rad_s)
+        self._add_lazy("/samples/attitude_setpoint", ATTITUDE_SP_COLUMNS,
+                       (self._time(t_s), qw, qx, qy, qz, p, q, r, float(thrust)))
+
+    def _add_lazy(self, topic: str, columns: tuple, row: tuple) -> None:
+        if topic not in self._samples:
+            self._register_samples(topic, LAZY_SCHEMAS[topic], columns)
+        self._add(topic, row)
+        self._tick()
+
+    def _register_samples(self, topic: str, schema: str, columns: tuple) -> None:
+        sid = self._writer.register_schema(schema, "jsonschema", json.dumps(
+            fmt._samples_schema(schema, columns)).encode())
+        cid = self._writer.register_channel(topic, "json", sid)
+        self._samples[topic] = _SampleChannel(cid, tuple(k for k, _ in columns))
 
     # -- events ----------------------------------------------------------------------------
 

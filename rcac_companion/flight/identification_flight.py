@@ -1,0 +1,728 @@
+"""The identification flight (``rcac-companion fly identify``): take off, hold, excite each
+axis in turn with small inputs through offboard attitude setpoints, recentre between axes in
+position offboard, land; everything the fit needs recorded at the rate it needs.
+
+The excitation (pure functions, :func:`schedule` and :func:`command_at`): after a hold of
+``hold_s`` in position offboard (where the hover thrust is measured from the motor outputs),
+one window per axis, each followed by ``recentre_s`` of PX4's own position hold at the
+hold point:
+
+- **roll, pitch**: attitude setpoints, a 3-2-1-1 multi-step and its mirror image
+  (+3 -2 +1 -1 -3 +2 -1 +1 widths: zero mean and zero net tilt, so the vehicle does not
+  run off) for each of ``widths_s``, ``attitude_deg`` high, on top of a gentle position hold
+  the companion closes itself (tilt from the position error, at most OUTER_TILT_MAX_DEG) and an
+  altitude hold (thrust from the height error about the measured hover thrust); or a short
+  chirp (``kind="chirp"``, CHIRP_HZ, the same amplitude);
+- **yaw**: the same on the yaw angle, ``yaw_deg`` high;
+- **thrust**: multi-steps of ``thrust_fraction`` of the hover thrust on the altitude hold
+  (level attitude), widths ``thrust_widths_s``;
+- **altitude**: PX4's own position control, a step of ``altitude_step_m`` up for
+  ``altitude_step_s`` and back.
+
+Every attitude command is kept within ``0.5 * tilt_limit_deg`` (excitation plus position
+hold), and the flight aborts (Hold, land: the rules of
+:class:`~rcac_companion.flight.offboard_flight.OffboardFlight`) when the measured tilt
+passes ``tilt_limit_deg``, besides the link, geofence, tracking error (drift from the hold
+point) and stop-request aborts the other missions have. The schedule and the take-off and
+landing are kept within MAX_FLIGHT_TIME_S of flight (:meth:`ExcitationPlan.check`).
+
+Stream rates (:class:`StreamRates`): MAV_CMD_SET_MESSAGE_INTERVAL for IDENTIFICATION_RATES_HZ
+on the flight's link before take-off (real PX4 v1.15.2 SITL achieved HIGHRES_IMU 123.5 Hz,
+ACTUATOR_OUTPUT_STATUS 98.8 Hz, ATTITUDE 238 Hz of those asks:
+``../shared/data/px4-sitl/offboard-attitude/README.md``), put back to the autopilot's
+defaults (interval 0) after landing or after an abort, whenever the link allows; each ACK is
+reported. What arrives is recorded through the flight's observers (the recorder's
+``imu``, ``motors``, ``attitude_setpoint``): HIGHRES_IMU (gyro, specific force, stamped with
+its own ``time_usec``), ACTUATOR_OUTPUT_STATUS or else SERVO_OUTPUT_RAW (the motor outputs,
+normalized to [0, 1] through PWM_MAIN_MINi/MAXi, or as they are when already in [0, 1];
+stamped with their ``time_usec``), and every attitude setpoint sent. The airframe's
+parameters the fit reads (CA_*, MPC_THR_HOVER, THR_MDL_FAC, IMU_GYRO_CUTOFF, PWM_MAIN_*)
+are read before take-off and recorded as a ``flown`` parameter set.
+
+Units: degrees where MAVSDK's setpoints take them (``attitude_deg``, ``yaw_deg``), metres,
+seconds of flight time (the vehicle's clock), thrust normalized [0, 1] as PX4's.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rcac_companion.errors import RcacError
+from rcac_companion.flight.offboard_flight import (
+    FlightAbort,
+    FlightOutcome,
+    FlightPlan,
+    OffboardFlight,
+)
+
+MAX_FLIGHT_TIME_S = 90.0
+OUTER_TILT_MAX_DEG = 3.0
+G = 9.80665
+KINDS = ("multistep", "chirp")
+CHIRP_HZ = (0.5, 6.0)
+# take-off and landing, as PX4 v1.15 flies them (MPC_TKO_SPEED 1.5 m/s, MPC_LAND_SPEED 0.7 m/s
+# below MPC_LAND_ALT2, landing detection about 2 s): flight time estimated before take-off
+TAKEOFF_SPEED_M_S, LAND_SPEED_M_S, TAKEOFF_SETTLE_S, LAND_DETECT_S = 1.5, 0.7, 2.0, 3.0
+
+# MAVLink message -> (id, rate asked [Hz]) for the flight
+IDENTIFICATION_RATES_HZ = {
+    "HIGHRES_IMU": (105, 200.0),
+    "ACTUATOR_OUTPUT_STATUS": (375, 200.0),
+    "ATTITUDE_QUATERNION": (31, 100.0),
+    "ATTITUDE": (30, 100.0),
+    "LOCAL_POSITION_NED": (32, 50.0),
+    "SERVO_OUTPUT_RAW": (36, 100.0),
+}
+AIRFRAME_PARAMETERS = ("CA_ROTOR_COUNT", "MPC_THR_HOVER", "THR_MDL_FAC", "IMU_GYRO_CUTOFF",
+                       "MAV_TYPE", "CA_AIRFRAME")
+
+
+# ------------------------------------------------------------------------ the excitation
+@dataclass(frozen=True)
+class ExcitationPlan:
+    """The identification's inputs (module docstring).
+
+    Attributes:
+        attitude_deg: roll and pitch step height [deg].
+        yaw_deg: yaw step height [deg].
+        thrust_fraction: thrust step height, a fraction of the hover thrust.
+        widths_s: the multi-steps' step widths for roll, pitch and yaw [s].
+        thrust_widths_s: the thrust multi-steps' widths [s].
+        gap_s: level flight between two multi-steps [s].
+        lead_s: level flight at the start and end of every window [s].
+        hold_s: the first hold, where the hover thrust is measured [s].
+        recentre_s: PX4's position hold after each axis [s].
+        altitude_step_m, altitude_step_s: the altitude step (0: none) [m, s].
+        tilt_limit_deg: abort above this measured tilt [deg]; commands stay within half.
+        kind: ``multistep`` or ``chirp`` for roll, pitch and yaw.
+        chirp_s: a chirp window's length [s].
+        altitude_m: the height of the flight above home [m].
+        axes: the axes excited, in order.
+    """
+
+    attitude_deg: float = 6.0
+    yaw_deg: float = 12.0
+    thrust_fraction: float = 0.12
+    widths_s: tuple[float, ...] = (0.06, 0.12, 0.24)
+    thrust_widths_s: tuple[float, ...] = (0.15, 0.3)
+    gap_s: float = 0.4
+    lead_s: float = 0.4
+    hold_s: float = 2.5
+    recentre_s: float = 2.5
+    altitude_step_m: float = 0.5
+    altitude_step_s: float = 2.5
+    tilt_limit_deg: float = 20.0
+    kind: str = "multistep"
+    chirp_s: float = 6.0
+    altitude_m: float = 3.0
+    axes: tuple[str, ...] = ("roll", "pitch", "yaw", "thrust")
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise RcacError(f"excitation kind must be one of {', '.join(KINDS)}, got "
+                            f"{self.kind!r}")
+        if not 5.0 <= self.tilt_limit_deg <= 45.0:
+            raise RcacError(f"tilt limit must be in [5, 45] deg, got {self.tilt_limit_deg:g}")
+        if not 0.0 < self.attitude_deg + OUTER_TILT_MAX_DEG <= 0.5 * self.tilt_limit_deg:
+            raise RcacError(f"roll/pitch excitation {self.attitude_deg:g} deg (plus "
+                            f"{OUTER_TILT_MAX_DEG:g} deg of position hold) must be within half "
+                            f"the tilt limit ({0.5 * self.tilt_limit_deg:g} deg)")
+        if not 0.0 < self.yaw_deg <= 30.0:
+            raise RcacError(f"yaw excitation must be in (0, 30] deg, got {self.yaw_deg:g}")
+        if not 0.0 < self.thrust_fraction <= 0.3:
+            raise RcacError(f"thrust excitation must be in (0, 0.3] of the hover thrust, got "
+                            f"{self.thrust_fraction:g}")
+        for name in ("widths_s", "thrust_widths_s"):
+            widths = getattr(self, name)
+            if not widths or not all(0.01 <= w <= 1.0 for w in widths):
+                raise RcacError(f"{name}: widths in [0.01, 1] s, got {widths}")
+        unknown = [a for a in self.axes if a not in ("roll", "pitch", "yaw", "thrust")]
+        if unknown or len(set(self.axes)) != len(self.axes) or not self.axes:
+            raise RcacError(f"axes: each of roll, pitch, yaw, thrust at most once, got "
+                            f"{self.axes}")
+        if not (0.0 <= self.altitude_step_m <= 2.0 and 1.0 <= self.altitude_m <= 20.0):
+            raise RcacError(f"altitude {self.altitude_m:g} m must be in [1, 20] and its step "
+                            f"{self.altitude_step_m:g} m in [0, 2]")
+        if self.altitude_step_m >= self.altitude_m - 0.5 + 1e-9 and self.altitude_step_m:
+            raise RcacError("the altitude step must leave 0.5 m above the ground")
+
+    def estimated_flight_s(self) -> float:
+        """Flight time from take-off to the landing detected [s]: climb, the schedule,
+        descent, as PX4's defaults fly them."""
+        climb = self.altitude_m / TAKEOFF_SPEED_M_S + TAKEOFF_SETTLE_S
+        descend = self.altitude_m / LAND_SPEED_M_S + LAND_DETECT_S
+        return climb + schedule(self)[-1].end_s + descend
+
+    def check(self, max_flight_s: float = MAX_FLIGHT_TIME_S) -> None:
+        """Refuse a plan whose flight would be longer than ``max_flight_s``."""
+        est = self.estimated_flight_s()
+        if est > max_flight_s:
+            raise RcacError(f"the identification flight would take about {est:.0f} s, more "
+                            f"than {max_flight_s:g} s: fewer or narrower steps")
+
+
+@dataclass(frozen=True)
+class Window:
+    """One part of the schedule: ``name`` (hold, roll, pitch, yaw, thrust, altitude,
+    recentre), ``mode`` ``position`` (PX4's position hold) or ``attitude`` (the companion's
+    attitude setpoints), from ``start_s`` to ``end_s`` after the excitation starts [s]."""
+
+    name: str
+    mode: str
+    start_s: float
+    end_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+def multistep(tau: float, width: float) -> float:
+    """A 3-2-1-1 multi-step followed by its mirror image (+1 for 3 widths, -1 for 2, +1, -1,
+    then -1 for 3, +1 for 2, -1, +1): 14 widths, zero mean; 0 outside [0, 14 widths)."""
+    k = tau / width
+    if not 0.0 <= k < 14.0:
+        return 0.0
+    first = 1.0 if k % 7.0 < 3.0 else -1.0 if k % 7.0 < 5.0 else 1.0 if k % 7.0 < 6.0 else -1.0
+    return first if k < 7.0 else -first
+
+
+def chirp(tau: float, length_s: float, f0_hz: float = CHIRP_HZ[0],
+          f1_hz: float = CHIRP_HZ[1]) -> float:
+    """A linear chirp from ``f0_hz`` to ``f1_hz`` over ``length_s``, faded in and out over
+    its first and last 10 % (a cosine taper); 0 outside [0, length_s)."""
+    if not 0.0 <= tau < length_s:
+        return 0.0
+    phase = 2.0 * math.pi * (f0_hz * tau + 0.5 * (f1_hz - f0_hz) * tau * tau / length_s)
+    edge = 0.1 * length_s
+    taper = 1.0
+    if tau < edge:
+        taper = 0.5 - 0.5 * math.cos(math.pi * tau / edge)
+    elif tau > length_s - edge:
+        taper = 0.5 - 0.5 * math.cos(math.pi * (length_s - tau) / edge)
+    return taper * math.sin(phase)
+
+
+def _train_length(widths: tuple[float, ...], gap_s: float) -> float:
+    return sum(14.0 * w for w in widths) + gap_s * (len(widths) - 1)
+
+
+def train(tau: float, widths: tuple[float, ...], gap_s: float) -> float:
+    """The multi-steps of ``widths`` one after the other, ``gap_s`` apart (unit height)."""
+    start = 0.0
+    for w in widths:
+        if tau < start + 14.0 * w:
+            return multistep(tau - start, w)
+        start += 14.0 * w + gap_s
+    return 0.0
+
+
+def _axis_length(plan: ExcitationPlan, axis: str) -> float:
+    if axis == "thrust":
+        body = _train_length(plan.thrust_widths_s, plan.gap_s)
+    elif plan.kind == "chirp":
+        body = plan.chirp_s
+    else:
+        body = _train_length(plan.widths_s, plan.gap_s)
+    return body + 2.0 * plan.lead_s
+
+
+def schedule(plan: ExcitationPlan) -> tuple[Window, ...]:
+    """The windows of the excitation, back to back from 0 (module docstring)."""
+    out = [Window("hold", "position", 0.0, plan.hold_s)]
+
+    def add(name: str, mode: str, length: float) -> None:
+        t = out[-1].end_s
+        out.append(Window(name, mode, t, t + length))
+
+    for axis in plan.axes:
+        add(axis, "attitude", _axis_length(plan, axis))
+        add("recentre", "position", plan.recentre_s)
+    if plan.altitude_step_m > 0.0:
+        add("altitude", "position", 2.0 * plan.altitude_step_s)
+    return tuple(out)
+
+
+def excitation(plan: ExcitationPlan, window: Window, tau: float) -> float:
+    """The excitation of ``window`` at ``tau`` seconds into it: degrees for roll, pitch and
+    yaw, a fraction of the hover thrust for thrust, metres up for altitude; 0 elsewhere."""
+    body = tau - plan.lead_s
+    if window.name in ("roll", "pitch", "yaw"):
+        amp = plan.yaw_deg if window.name == "yaw" else plan.attitude_deg
+        if plan.kind == "chirp":
+            return amp * chirp(body, plan.chirp_s)
+        return amp * train(body, plan.widths_s, plan.gap_s)
+    if window.name == "thrust":
+        return plan.thrust_fraction * train(body, plan.thrust_widths_s, plan.gap_s)
+    if window.name == "altitude":
+        return plan.altitude_step_m if 0.0 <= tau < plan.altitude_step_s else 0.0
+    return 0.0
+
+
+@dataclass
+class HoldLoop:
+    """The companion's gentle position and altitude hold under attitude setpoints.
+
+    Horizontal: the acceleration ``-kp e - kd v`` (e the position error from the hold point,
+    NED [m]) as a tilt, at most OUTER_TILT_MAX_DEG; vertical: thrust ``hover (1 + a_up / g)
+    / cos(tilt)`` with ``a_up = kp_z e_z + kd_z v_z`` (NED down: below the point and sinking
+    ask for more) and an integral that refines the hover thrust (``ki_z`` [1/s] of the
+    relative thrust per metre-second). Thrust within [0.5, 1.5] x hover and [0.05, 0.95].
+    """
+
+    hover: float
+    kp: float = 0.5
+    kd: float = 1.0
+    kp_z: float = 1.5
+    kd_z: float = 2.0
+    ki_z: float = 0.02
+
+    def command(self, dt: float, pos: np.ndarray, vel: np.ndarray, hold: np.ndarray,
+                yaw_rad: float) -> tuple[float, float, float]:
+        """(roll, pitch [rad], thrust) holding ``hold`` (NED [m]) with the body at
+        ``yaw_rad``; ``dt`` the time since the last command [s] (for the integral)."""
+        e = pos - hold
+        a_n = -self.kp * e[0] - self.kd * vel[0]
+        a_e = -self.kp * e[1] - self.kd * vel[1]
+        fwd = math.cos(yaw_rad) * a_n + math.sin(yaw_rad) * a_e
+        right = -math.sin(yaw_rad) * a_n + math.cos(yaw_rad) * a_e
+        lim = math.radians(OUTER_TILT_MAX_DEG)
+        pitch = min(max(-math.atan2(fwd, G), -lim), lim)
+        roll = min(max(math.atan2(right, G), -lim), lim)
+        self.hover = min(max(self.hover * (1.0 + self.ki_z * e[2] * dt), 0.05), 0.95)
+        a_up = self.kp_z * e[2] + self.kd_z * vel[2]
+        thrust = self.hover * (1.0 + a_up / G) / (math.cos(roll) * math.cos(pitch))
+        thrust = min(max(thrust, 0.5 * self.hover), 1.5 * self.hover)
+        return roll, pitch, min(max(thrust, 0.05), 0.95)
+
+
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, ...]:
+    """(w, x, y, z) body FRD -> NED of 3-2-1 Euler angles [rad]."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def tilt_deg(q) -> float:
+    """The angle between body down and NED down of a quaternion (w, x, y, z) [deg]."""
+    w, x, y, z = q
+    c = 1.0 - 2.0 * (x * x + y * y)
+    n = w * w + x * x + y * y + z * z
+    return math.degrees(math.acos(min(max(c / n if n > 0 else 1.0, -1.0), 1.0)))
+
+
+# ------------------------------------------------------------------------ stream rates
+def command_long(command: int, *params: float) -> dict:
+    """The fields of a COMMAND_LONG to the autopilot (system 1, component 1)."""
+    p = [float(v) for v in params] + [0.0] * (7 - len(params))
+    return {"target_system": 1, "target_component": 1, "command": int(command),
+            "confirmation": 0, **{f"param{i + 1}": p[i] for i in range(7)}}
+
+
+class StreamRates:
+    """MAV_CMD_SET_MESSAGE_INTERVAL through MAVSDK's MavlinkDirect: raise the identification's
+    streams, then put them back to the autopilot's defaults (interval 0).
+
+    ``results`` maps each message to the MAV_RESULT of the ask (0 accepted), ``restored``
+    those of the put-back (None before it, or without a link)."""
+
+    SET_MESSAGE_INTERVAL = 511
+
+    def __init__(self, direct, rates: dict[str, tuple[int, float]] | None = None,
+                 timeout_s: float = 5.0) -> None:
+        self.direct = direct
+        self.rates = dict(IDENTIFICATION_RATES_HZ if rates is None else rates)
+        self.timeout_s = timeout_s
+        self.results: dict[str, int | None] = {}
+        self.restored: dict[str, int | None] | None = None
+
+    async def _set(self, msgid: int, interval_us: float) -> int | None:
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        msg = MavlinkMessage("COMMAND_LONG", 0, 0, 1, 1, json.dumps(command_long(
+            self.SET_MESSAGE_INTERVAL, msgid, interval_us)))
+        loop = asyncio.get_running_loop()
+        try:
+            ack = await asyncio.wait_for(loop.run_in_executor(None, self.direct.send_command,
+                                                              msg), self.timeout_s)
+            return int(json.loads(ack.fields_json).get("result", -1))
+        except Exception:  # noqa: BLE001 - no answer: said as None
+            return None
+
+    async def raise_rates(self) -> dict[str, int | None]:
+        for name, (msgid, hz) in self.rates.items():
+            self.results[name] = await self._set(msgid, 1e6 / hz)
+        return self.results
+
+    async def restore(self) -> dict[str, int | None]:
+        """Interval 0 (the autopilot's default) for every message asked for."""
+        self.restored = {}
+        for name in self.results:
+            self.restored[name] = await self._set(self.rates[name][0], 0.0)
+        return self.restored
+
+    def report(self) -> dict:
+        return {name: {"msgid": self.rates[name][0], "asked_hz": self.rates[name][1],
+                       "result": self.results.get(name),
+                       "restored": None if self.restored is None else self.restored.get(name)}
+                for name in self.results}
+
+
+def motor_outputs(values, count: int, parameters: dict[str, float]) -> np.ndarray | None:
+    """Motor commands [0, 1] in PX4's motor order from an output message's values (PWM [us]
+    or already normalized): motor i is the output whose PWM_MAIN_FUNCj is 101 + i (else
+    output i), PWM through PWM_MAIN_MINj/MAXj (default 1000/2000 us). None if too few."""
+    v = [float(x) for x in values]
+    channels = []
+    for i in range(count):
+        j = next((j for j in range(16) if parameters.get(f"PWM_MAIN_FUNC{j + 1}") == 101 + i),
+                 i)
+        channels.append(j)
+    if max(channels, default=-1) >= len(v):
+        return None
+    raw = np.array([v[j] for j in channels])
+    if not np.all(np.isfinite(raw)):
+        return None
+    if np.all(np.abs(raw) <= 1.5):
+        return np.clip(raw, 0.0, 1.0)
+    lo = np.array([parameters.get(f"PWM_MAIN_MIN{j + 1}", 1000.0) for j in channels])
+    hi = np.array([parameters.get(f"PWM_MAIN_MAX{j + 1}", 2000.0) for j in channels])
+    return np.clip((raw - lo) / np.maximum(hi - lo, 1.0), 0.0, 1.0)
+
+
+class _Streams:
+    """HIGHRES_IMU and the motor outputs, received on MAVSDK's threads (MavlinkDirect
+    callbacks) into queues that the flight loop empties."""
+
+    def __init__(self, direct, count: int, parameters: dict[str, float]) -> None:
+        self.direct, self.count, self.parameters = direct, count, parameters
+        self.imu: deque = deque()
+        self.motors: deque = deque()
+        self.handles: list = []
+        self.lock = threading.Lock()
+        self.aos_seen = False
+        self.counts = {"HIGHRES_IMU": 0, "ACTUATOR_OUTPUT_STATUS": 0, "SERVO_OUTPUT_RAW": 0}
+
+    def start(self) -> None:
+        for name in self.counts:
+            self.handles.append(self.direct.subscribe_message(name, self._on_message))
+
+    def stop(self) -> None:
+        for h in self.handles:
+            try:
+                self.direct.unsubscribe_message(h)
+            except Exception:  # noqa: BLE001 - closing must not fail
+                pass
+        self.handles = []
+
+    def _on_message(self, msg, _user) -> None:
+        try:
+            f = json.loads(msg.fields_json)
+        except ValueError:
+            return
+        name = msg.message_name
+        self.counts[name] = self.counts.get(name, 0) + 1
+        if name == "HIGHRES_IMU":
+            self.imu.append((int(f["time_usec"]), (f["xgyro"], f["ygyro"], f["zgyro"]),
+                             (f["xacc"], f["yacc"], f["zacc"])))
+            return
+        if name == "ACTUATOR_OUTPUT_STATUS":
+            self.aos_seen = True
+            values = f.get("actuator") or []
+        elif self.aos_seen:
+            return  # the better source is there
+        else:
+            values = [f.get(f"servo{i + 1}_raw", 0) for i in range(16)]
+        u = motor_outputs(values, self.count, self.parameters)
+        if u is not None:
+            self.motors.append((int(f["time_usec"]), u))
+
+
+# ------------------------------------------------------------------------ the flight
+@dataclass
+class IdentificationOutcome(FlightOutcome):
+    """A flight's outcome with the identification's own report (``extra``)."""
+
+    extra: dict = field(default_factory=dict)
+
+
+class IdentificationFlight(OffboardFlight):
+    """Fly the identification (module docstring) on a connected autopilot.
+
+    Args: as :class:`OffboardFlight`, and ``excitation`` the plan of the inputs; ``fetch_log``
+    an async callable ``(autopilot, flight) -> dict`` run after landing (the ULog download:
+    the CLI passes it; its dict goes to the report's ``ulog``), or None.
+    """
+
+    def __init__(self, autopilot, plan: FlightPlan, excitation_plan: ExcitationPlan,
+                 observers=(), stop: asyncio.Event | None = None,
+                 display: Callable | None = None, fetch_log=None) -> None:
+        super().__init__(autopilot, plan, observers, stop, display)
+        self.excitation = excitation_plan
+        self.windows = schedule(excitation_plan)
+        self.fetch_log = fetch_log
+        self.rates: StreamRates | None = None
+        self.streams: _Streams | None = None
+        self.direct = None
+        self.airframe: dict[str, float] = {}
+        self.hover_thrust: float | None = None
+        self.hover_from = ""
+        self.hold_loop: HoldLoop | None = None
+        self.flown_windows: list[dict] = []
+        self.max_tilt_deg = 0.0
+        self.airborne_at: float | None = None
+        self.landed_at: float | None = None
+        self.attitude_setpoints = 0
+        self.samples_in = {"imu": 0, "motors": 0}
+        self.sample_span = {"imu": [math.inf, -math.inf], "motors": [math.inf, -math.inf]}
+        self._last_att_t: float | None = None
+        self._hover_samples: list[float] = []
+        self._measuring_hover = False
+
+    # -------------------------------------------------------------- what is watched
+    def _on_mode(self, t, mode, armed, in_air) -> None:
+        if in_air and self.airborne_at is None:
+            self.airborne_at = t
+        if not in_air and self.airborne_at is not None and self.landed_at is None:
+            self.landed_at = t
+        super()._on_mode(t, mode, armed, in_air)
+
+    def _check(self) -> None:
+        super()._check()
+        tilt = tilt_deg(self.tel.quaternion)
+        self.max_tilt_deg = max(self.max_tilt_deg, tilt)
+        if tilt > self.excitation.tilt_limit_deg and self.tel.in_air:
+            raise FlightAbort(f"tilt {tilt:.1f} deg above the limit "
+                              f"{self.excitation.tilt_limit_deg:g} deg")
+
+    def _drain(self) -> None:
+        """Hand the queued IMU and motor samples to the observers, on flight time."""
+        s, off = self.streams, self.clock.offset
+        if s is None or off is None:
+            return
+        while s.imu:
+            us, gyro, acc = s.imu.popleft()
+            t = us * 1e-6 - off
+            self._count("imu", t)
+            self._notify("imu", t, gyro, acc)
+        while s.motors:
+            us, u = s.motors.popleft()
+            t = us * 1e-6 - off
+            self._count("motors", t)
+            if self._measuring_hover:
+                self._hover_samples.append(float(np.mean(u)))
+            self._notify("motors", t, u)
+
+    def _count(self, key: str, t: float) -> None:
+        self.samples_in[key] += 1
+        span = self.sample_span[key]
+        span[0], span[1] = min(span[0], t), max(span[1], t)
+
+    # -------------------------------------------------------------- the flight
+    async def run(self) -> IdentificationOutcome:
+        """Fly (as :meth:`OffboardFlight.run`), then put the stream rates back and fetch the
+        log (when the link allows); the report is the outcome's ``extra``."""
+        try:
+            base = await super().run()
+        finally:
+            if self.streams is not None:
+                self.streams.stop()
+                self._drain()
+        extra: dict = {}
+        if self.rates is not None:
+            if base.link_lost:
+                extra["stream_rates_note"] = ("link lost: stream rates not put back (they "
+                                              "return to the defaults when PX4 reboots)")
+            else:
+                await self.rates.restore()
+            extra["stream_rates"] = self.rates.report()
+        ulog = None
+        if self.fetch_log is not None and not base.link_lost and base.disarmed:
+            try:
+                ulog = await self.fetch_log(self.ap, self)
+            except Exception as exc:  # noqa: BLE001 - the MCAP still has the flight
+                ulog = {"path": None, "note": f"log download failed: "
+                        f"{type(exc).__name__}: {exc}"}
+        if self.direct is not None:
+            try:
+                self.direct.destroy()
+            except Exception:  # noqa: BLE001
+                pass
+        extra |= self._report(ulog)
+        return IdentificationOutcome(**base.__dict__, extra={"identification": extra})
+
+    def _report(self, ulog) -> dict:
+        rates = {}
+        for key, n in self.samples_in.items():
+            a, b = self.sample_span[key]
+            rates[key] = {"samples": n, "rate_hz": (n - 1) / (b - a) if n > 1 and b > a
+                          else 0.0}
+        flight_s = None
+        if self.airborne_at is not None:
+            end = self.landed_at if self.landed_at is not None else self.now()
+            flight_s = end - self.airborne_at
+        return {"windows": self.flown_windows, "samples": rates,
+                "hover_thrust": self.hover_thrust, "hover_from": self.hover_from,
+                "attitude_setpoints": self.attitude_setpoints,
+                "max_tilt_deg": self.max_tilt_deg,
+                "tilt_limit_deg": self.excitation.tilt_limit_deg,
+                "flight_time_s": flight_s,
+                "estimated_flight_time_s": self.excitation.estimated_flight_s(),
+                "airframe": self.airframe, "ulog": ulog}
+
+    async def _prepare(self) -> None:
+        """Stream rates up, the streams subscribed, the airframe's parameters read and
+        recorded."""
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect
+
+        from rcac_companion.flight.parameters import ParameterError, VehicleParameters
+
+        self.direct = MavlinkDirect(self.ap.system._system)
+        self.rates = StreamRates(self.direct)
+        results = await self.rates.raise_rates()
+        refused = [n for n, r in results.items() if r != 0]
+        self.event("info", "stream rates raised: " + ", ".join(
+            f"{n} {self.rates.rates[n][1]:g} Hz" for n, r in results.items() if r == 0)
+            + (f"; not accepted: {', '.join(refused)}" if refused else ""))
+        params = VehicleParameters(self.ap.param)
+        names = list(AIRFRAME_PARAMETERS)
+        values: dict[str, float] = {}
+        for name in names:
+            try:
+                values[name] = float(await params.read(name))
+            except (ParameterError, Exception):  # noqa: BLE001 - not every PX4 has each
+                continue
+        count = int(values.get("CA_ROTOR_COUNT", 4))
+        more = [f"CA_ROTOR{i}_{k}" for i in range(count) for k in ("PX", "PY", "KM", "CT")]
+        more += [f"PWM_MAIN_{k}{j}" for j in range(1, count + 1) for k in ("FUNC", "MIN", "MAX")]
+        for name in more:
+            try:
+                values[name] = float(await params.read(name))
+            except (ParameterError, Exception):  # noqa: BLE001
+                continue
+        self.airframe = values
+        self._notify("parameters", self.now(), "flown", values)
+        self.streams = _Streams(self.direct, count, values)
+        self.streams.start()
+
+    async def _fly(self) -> None:
+        plan, ap = self.plan, self.ap
+        await self._wait(lambda: self.tel.position is not None, plan.link_timeout_s * 5,
+                         "a first position estimate", check=False)
+        await self._prepare()
+        self.home = self.tel.position.copy()
+        self.origin = self.home + np.array([0.0, 0.0, -plan.mission.start_altitude_m])
+        self.event("info", f"home (local NED) {np.round(self.home, 2).tolist()}, hold point "
+                   f"{np.round(self.origin, 2).tolist()}")
+        self._notify("origin", self.origin.copy())
+        self.phase = "takeoff"
+        await ap.action.arm()
+        self.event("info", "armed")
+        await ap.action.takeoff()
+        target_z = self.origin[2]
+        await self._wait(lambda: self.tel.in_air and self.tel.mode == "HOLD"
+                         and abs(self.tel.position[2] - target_z) < 0.3,
+                         plan.takeoff_timeout_s, "take-off to the identification altitude")
+        self.phase = "transfer"
+        here = self.tel.position.copy()
+        self._send(here, np.zeros(3), plan.mission.yaw_rad)
+        await self._offboard_call("start")
+        self.event("info", "offboard started")
+        self.timing.stream_started(self.now())
+        await self._line(here, self.origin)
+        self.phase = "mission"  # the geofence and the drift from the hold point are watched
+        self.mission_t0 = self.now()
+        for w in self.windows:
+            await self._window(w)
+        self.event("info", "identification done")
+        self.phase = "landing"
+        await self._land()
+
+    async def _window(self, w: Window) -> None:
+        p0, yaw0 = self.origin, self.plan.mission.yaw_rad
+        t0 = self.now()
+        self.event("info", f"{w.name}: {w.mode} for {w.duration_s:.1f} s")
+        self._measuring_hover = w.name == "hold"
+        async for tau in self._ticks(w.duration_s):
+            self._drain()
+            if w.mode == "position":
+                up = excitation(self.excitation, w, tau)
+                self._send(p0 + np.array([0.0, 0.0, -up]), np.zeros(3), yaw0)
+            else:
+                self._send_attitude(w, tau, p0, yaw0)
+            self.display("identify " + w.name, self.now() - self.mission_t0, self._error())
+        if w.name == "hold":
+            self._measuring_hover = False
+            self._measure_hover()
+        self.flown_windows.append({"name": w.name, "mode": w.mode, "start_s": t0,
+                                   "end_s": self.now()})
+
+    def _measure_hover(self) -> None:
+        """The hover thrust: the motors' mean over the last half of the hold (what PX4 flew),
+        else MPC_THR_HOVER, else 0.5."""
+        h = self._hover_samples
+        if len(h) >= 10:
+            self.hover_thrust = float(np.median(h[len(h) // 2:]))
+            self.hover_from = f"the motor outputs' mean over the hold ({len(h)} samples)"
+        elif "MPC_THR_HOVER" in self.airframe:
+            self.hover_thrust = self.airframe["MPC_THR_HOVER"]
+            self.hover_from = "MPC_THR_HOVER (no motor outputs received)"
+        else:
+            self.hover_thrust, self.hover_from = 0.5, "0.5 (neither motors nor MPC_THR_HOVER)"
+        self.hover_thrust = min(max(self.hover_thrust, 0.1), 0.9)
+        self.hold_loop = HoldLoop(self.hover_thrust)
+        self.event("info", f"hover thrust {self.hover_thrust:.3f} from {self.hover_from}")
+
+    def _send_attitude(self, w: Window, tau: float, p0: np.ndarray, yaw0: float) -> None:
+        from mavsdk.plugins.offboard import Attitude
+
+        loop = self.hold_loop
+        t = self.now()
+        dt = 0.0 if self._last_att_t is None else min(t - self._last_att_t, 0.1)
+        self._last_att_t = t
+        pos = self.tel.position if self.tel.position is not None else p0
+        vel = self.tel.velocity if self.tel.velocity is not None else np.zeros(3)
+        roll, pitch, thrust = loop.command(dt, pos, vel, p0, yaw0)
+        yaw = yaw0
+        e = excitation(self.excitation, w, tau)
+        if w.name == "roll":
+            roll += math.radians(e)
+        elif w.name == "pitch":
+            pitch += math.radians(e)
+        elif w.name == "yaw":
+            yaw += math.radians(e)
+        elif w.name == "thrust":
+            thrust = min(max(thrust + e * loop.hover, 0.05), 0.95)
+        lim = math.radians(0.5 * self.excitation.tilt_limit_deg)
+        roll, pitch = min(max(roll, -lim), lim), min(max(pitch, -lim), lim)
+        self.ap.offboard.set_attitude(Attitude(math.degrees(roll), math.degrees(pitch),
+                                               math.degrees(yaw), float(thrust)))
+        self.last_setpoint = np.asarray(p0, dtype=float)  # the drift is watched from here
+        self.setpoints += 1
+        self.attitude_setpoints += 1
+        self.samples.setpoint_t.append(t)
+        self.timing.setpoint(t)
+        self._notify("attitude_setpoint", t, euler_to_quaternion(roll, pitch, yaw),
+                     None, float(thrust))
+
+
+
+def identification_mission(plan: ExcitationPlan):
+    """The :class:`~rcac_companion.missions.Mission` a :class:`FlightPlan` of the
+    identification carries: a hover at the hold point, ``plan.altitude_m`` above home,
+    yaw 0, as long as the flight is estimated (the geofence is checked on it)."""
+    from rcac_companion.missions import Mission, TrajectoryKind
+
+    return Mission(name="identify", source="", kind=TrajectoryKind.WAYPOINTS,
+                   params=np.array([1.0, 0.0, 0.0, 0.0, 0.0]), yaw_rad=0.0,
+                   start_altitude_m=plan.altitude_m, duration_s=plan.estimated_flight_s())
