@@ -448,6 +448,21 @@ class _Streams:
             self.motors.append((int(f["time_usec"]), u))
 
 
+async def airframe_parameters(autopilot, timeout_s: float = 30.0) -> dict[str, float]:
+    """The airframe's parameters the fit reads (AIRFRAME_PARAMETERS, CA_ROTORi_*,
+    PWM_MAIN_*), from one PARAM_REQUEST_LIST (MAVSDK's get_all_params: asking for names one
+    by one costs retries and seconds for each name a PX4 build does not have); empty when
+    the vehicle does not answer in time."""
+    try:
+        every = await asyncio.wait_for(autopilot.param.get_all_params(), timeout_s)
+    except Exception:  # noqa: BLE001 - the flight goes on, the fit uses its base profile
+        return {}
+    values = {p.name: float(p.value) for p in [*every.int_params, *every.float_params]}
+    keep = set(AIRFRAME_PARAMETERS)
+    return {k: v for k, v in values.items() if k in keep or k.startswith(("CA_ROTOR",
+                                                                           "PWM_MAIN_"))}
+
+
 # ------------------------------------------------------------------------ the flight
 @dataclass
 class IdentificationOutcome(FlightOutcome):
@@ -488,6 +503,7 @@ class IdentificationFlight(OffboardFlight):
         self._last_att_t: float | None = None
         self._hover_samples: list[float] = []
         self._measuring_hover = False
+        self._offboard_seen = False
 
     # -------------------------------------------------------------- what is watched
     def _on_mode(self, t, mode, armed, in_air) -> None:
@@ -499,6 +515,11 @@ class IdentificationFlight(OffboardFlight):
 
     def _check(self) -> None:
         super()._check()
+        if self.tel.mode == "OFFBOARD":
+            self._offboard_seen = True
+        elif self.phase == "mission" and self._offboard_seen:
+            raise FlightAbort(f"the vehicle left offboard for {self.tel.mode} during the "
+                              "excitation")
         tilt = tilt_deg(self.tel.quaternion)
         self.max_tilt_deg = max(self.max_tilt_deg, tilt)
         if tilt > self.excitation.tilt_limit_deg and self.tel.in_air:
@@ -585,8 +606,6 @@ class IdentificationFlight(OffboardFlight):
         recorded."""
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
 
-        from rcac_companion.flight.parameters import ParameterError, VehicleParameters
-
         self.direct = MavlinkDirect(self.ap.system._system)
         self.rates = StreamRates(self.direct)
         results = await self.rates.raise_rates()
@@ -594,22 +613,8 @@ class IdentificationFlight(OffboardFlight):
         self.event("info", "stream rates raised: " + ", ".join(
             f"{n} {self.rates.rates[n][1]:g} Hz" for n, r in results.items() if r == 0)
             + (f"; not accepted: {', '.join(refused)}" if refused else ""))
-        params = VehicleParameters(self.ap.param)
-        names = list(AIRFRAME_PARAMETERS)
-        values: dict[str, float] = {}
-        for name in names:
-            try:
-                values[name] = float(await params.read(name))
-            except (ParameterError, Exception):  # noqa: BLE001 - not every PX4 has each
-                continue
+        values = await airframe_parameters(self.ap)
         count = int(values.get("CA_ROTOR_COUNT", 4))
-        more = [f"CA_ROTOR{i}_{k}" for i in range(count) for k in ("PX", "PY", "KM", "CT")]
-        more += [f"PWM_MAIN_{k}{j}" for j in range(1, count + 1) for k in ("FUNC", "MIN", "MAX")]
-        for name in more:
-            try:
-                values[name] = float(await params.read(name))
-            except (ParameterError, Exception):  # noqa: BLE001
-                continue
         self.airframe = values
         self._notify("parameters", self.now(), "flown", values)
         self.streams = _Streams(self.direct, count, values)

@@ -404,8 +404,11 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         summary["mavsdk_warnings"] = len(warnings)
         summary["mavsdk_resends"] = sum("sending again" in text for _, _, text in warnings)
         if recorder is not None:
-            for _t, level, text in warnings:
-                recorder.event(flight.now(), level, f"mavsdk: {text}")
+            for _t, level, text in warnings:  # MAVSDK's WARN, ERR: the log's levels
+                level = {"warn": "warning", "err": "error"}.get(level, level)
+                recorder.event(flight.now(), level if level in ("debug", "info", "warning",
+                                                                 "error", "fatal")
+                               else "warning", f"mavsdk: {text}")
         if live is not None:
             summary["rerun"] = live.close()
     late = warning_line(outcome.timing)
