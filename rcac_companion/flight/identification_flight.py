@@ -74,10 +74,10 @@ TAKEOFF_SPEED_M_S, LAND_SPEED_M_S, TAKEOFF_SETTLE_S, LAND_DETECT_S = 1.5, 0.7, 2
 
 # MAVLink message -> (id, rate asked [Hz]) for the flight
 IDENTIFICATION_RATES_HZ = {
-    "HIGHRES_IMU": (105, 200.0),
+    "HIGHRES_IMU": (105, 250.0),
     "ACTUATOR_OUTPUT_STATUS": (375, 200.0),
     "ATTITUDE_QUATERNION": (31, 100.0),
-    "ATTITUDE": (30, 100.0),
+    "ATTITUDE": (30, 50.0),
     "LOCAL_POSITION_NED": (32, 50.0),
     "SERVO_OUTPUT_RAW": (36, 100.0),
 }
