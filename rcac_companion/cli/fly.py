@@ -111,8 +111,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ident.add_argument("--force", action="store_true",
                        help="write the vehicle file even when the fit is poor")
     ident.add_argument("--no-log-download", action="store_true",
-                       help="do not fetch the autopilot's ULog after landing (identify on the "
-                       "recording)")
+                       help="do not set PX4's logging profile nor fetch its ULog after landing "
+                       "(identify on the recording)")
+    ident.add_argument("--no-reboot", action="store_true",
+                       help="do not reboot the vehicle (disarmed, before take-off) when "
+                       "SDLOG_PROFILE had to change: PX4 applies it at boot only, so the "
+                       "ULog then keeps its old rates and identify uses the recording")
     fly.set_defaults(func=cmd_fly)
 
 
@@ -225,11 +229,11 @@ def cmd_fly_identify(args: argparse.Namespace) -> int:
         raise RcacError(f"--out {out}: is a folder; it names the vehicle file")
     check_writable_folder(out.parent)
     say = stderr_say(args)
-    fetch = None if args.no_log_download else _log_fetcher(stem, say)
+    log_path = None if args.no_log_download else stem.with_suffix(".ulg")
 
     def factory(ap, flight_plan, observers, stop, display):
         return IdentificationFlight(ap, flight_plan, excitation, observers, stop, display,
-                                    fetch_log=fetch)
+                                    log_path=log_path, reboot_for_log=not args.no_reboot)
 
     req = FlyRequest(plan=plan, source=source, vehicle=vehicle, connect_url=args.connect,
                      out_stem=stem, record=True, record_path=record_path, rerun=args.rerun,
@@ -268,9 +272,13 @@ def _identify_after(args, summary: dict, out: Path, doc: dict, say, name_of, pri
     ``doc``; an identification that refuses is one line and EXIT_FAILURE."""
     from rcac_companion.identification.identify import identify
 
-    ulog = ((summary.get("identification") or {}).get("ulog") or {}).get("path")
-    log = Path(ulog) if ulog else Path(summary["recording"])
-    say(f"identify on {log} ({'the autopilot ULog' if ulog else 'the flight recording'})")
+    ulog = (summary.get("identification") or {}).get("ulog") or {}
+    use_ulog = bool(ulog.get("path")) and ulog.get("profile_in_effect", False)
+    log = Path(ulog["path"]) if use_ulog else Path(summary["recording"])
+    why = ("the autopilot's ULog" if use_ulog else "the flight recording" + (
+        " (the ULog was logged without the identification profile)" if ulog.get("path")
+        else ""))
+    say(f"identify on {log}: {why}")
     try:
         result = identify([log], base=args.base, mass_kg=args.mass, name=name_of(out),
                           force=args.force)
@@ -285,16 +293,3 @@ def _identify_after(args, summary: dict, out: Path, doc: dict, say, name_of, pri
         print_result(result, out, [])
     return 0
 
-
-def _log_fetcher(stem: Path, say):
-    """The ULog download after landing (rcac_companion.flight.log_download), or None where
-    that module is not there."""
-    try:
-        from rcac_companion.flight import log_download
-    except ImportError:
-        return None
-
-    async def fetch(ap, flight) -> dict:
-        return await log_download.fetch_flight_log(ap, stem.parent, stem.name, say=say)
-
-    return fetch

@@ -474,18 +474,29 @@ class IdentificationOutcome(FlightOutcome):
 class IdentificationFlight(OffboardFlight):
     """Fly the identification (module docstring) on a connected autopilot.
 
-    Args: as :class:`OffboardFlight`, and ``excitation`` the plan of the inputs; ``fetch_log``
-    an async callable ``(autopilot, flight) -> dict`` run after landing (the ULog download:
-    the CLI passes it; its dict goes to the report's ``ulog``), or None.
+    Args: as :class:`OffboardFlight`, and ``excitation_plan`` the plan of the inputs;
+    ``log_path`` where the autopilot's ULog of the flight is downloaded after landing (None:
+    not fetched); ``reboot_for_log``: when SDLOG_PROFILE had to be changed (PX4 reads it at
+    boot only), reboot the vehicle before take-off so that this flight is logged with it
+    (disarmed on the ground; otherwise the log keeps its old rates and is said to).
+
+    The logging profile (:mod:`rcac_companion.flight.log_download`): the system
+    identification and high-rate bits are added to SDLOG_PROFILE before the flight and the
+    old value written back after it; the report's ``ulog`` says which log was fetched and
+    whether it was logged with the identification profile (``profile_in_effect``).
     """
 
     def __init__(self, autopilot, plan: FlightPlan, excitation_plan: ExcitationPlan,
                  observers=(), stop: asyncio.Event | None = None,
-                 display: Callable | None = None, fetch_log=None) -> None:
+                 display: Callable | None = None, log_path=None,
+                 reboot_for_log: bool = True) -> None:
         super().__init__(autopilot, plan, observers, stop, display)
         self.excitation = excitation_plan
         self.windows = schedule(excitation_plan)
-        self.fetch_log = fetch_log
+        self.log_path = log_path
+        self.reboot_for_log = reboot_for_log
+        self.logging = None  # log_download.LoggingChange
+        self.log_report: dict = {}
         self.rates: StreamRates | None = None
         self.streams: _Streams | None = None
         self.direct = None
@@ -553,6 +564,8 @@ class IdentificationFlight(OffboardFlight):
     async def run(self) -> IdentificationOutcome:
         """Fly (as :meth:`OffboardFlight.run`), then put the stream rates back and fetch the
         log (when the link allows); the report is the outcome's ``extra``."""
+        if self.log_path is not None:
+            await self._logging_profile()
         try:
             base = await super().run()
         finally:
@@ -568,12 +581,8 @@ class IdentificationFlight(OffboardFlight):
                 await self.rates.restore()
             extra["stream_rates"] = self.rates.report()
         ulog = None
-        if self.fetch_log is not None and not base.link_lost and base.disarmed:
-            try:
-                ulog = await self.fetch_log(self.ap, self)
-            except Exception as exc:  # noqa: BLE001 - the MCAP still has the flight
-                ulog = {"path": None, "note": f"log download failed: "
-                        f"{type(exc).__name__}: {exc}"}
+        if self.log_path is not None:
+            ulog = await self._fetch_log(base)
         if self.direct is not None:
             try:
                 self.direct.destroy()
@@ -581,6 +590,62 @@ class IdentificationFlight(OffboardFlight):
                 pass
         extra |= self._report(ulog)
         return IdentificationOutcome(**base.__dict__, extra={"identification": extra})
+
+    async def _logging_profile(self) -> None:
+        """SDLOG_PROFILE with the identification bits, the vehicle rebooted if it must be
+        (before the flight clock has seen a timestamp: a real PX4's clock restarts)."""
+        from rcac_companion.flight import log_download as ld
+
+        rep = self.log_report
+        try:
+            change = await ld.set_identification_logging(self.ap)
+        except Exception as exc:  # noqa: BLE001 - no logger: the recording is the data
+            self.logging = None
+            rep["note"] = f"logging profile not set: {exc}"
+            self.event("warning", rep["note"])
+            return
+        self.logging = change
+        rep["profile"] = {"before": change.before, "after": change.after,
+                          "changed": change.changed}
+        rep["profile_in_effect"] = not change.reboot_required
+        self.event("info", change.describe())
+        if change.reboot_required and self.reboot_for_log:
+            try:
+                await ld.reboot(self.ap)
+                rep["rebooted"] = True
+                rep["profile_in_effect"] = True
+                self.event("info", "rebooted the vehicle for the logging profile")
+            except Exception as exc:  # noqa: BLE001 - fly on: the recording has the data
+                rep["rebooted"] = False
+                self.event("warning", f"reboot for the logging profile failed: {exc}")
+
+    async def _fetch_log(self, base: FlightOutcome) -> dict:
+        """Download the flight's ULog (after the disarm) and put SDLOG_PROFILE back."""
+        from rcac_companion.flight import log_download as ld
+
+        rep = dict(self.log_report)
+        rep["path"] = None
+        if base.link_lost or not base.disarmed:
+            rep["note"] = "not fetched: " + ("link lost" if base.link_lost else
+                                            "the vehicle did not disarm")
+            return rep
+        try:
+            path = await ld.download_log(self.ap, self.log_path.parent,
+                                         name=self.log_path.name, show_progress=False)
+            rep["path"] = str(path)
+            rep["size_bytes"] = path.stat().st_size
+            self.event("info", f"fetched the autopilot's log: {path}")
+        except Exception as exc:  # noqa: BLE001 - the recording still has the flight
+            rep["note"] = f"log download failed: {exc}"
+            self.event("warning", rep["note"])
+        if isinstance(self.logging, ld.LoggingChange):
+            try:
+                await ld.restore_logging(self.ap, self.logging)
+                rep["profile_restored"] = self.logging.changed
+            except Exception as exc:  # noqa: BLE001
+                rep["profile_restored"] = False
+                rep["note"] = f"{rep.get('note', '')}; SDLOG_PROFILE not restored: {exc}"
+        return rep
 
     def _report(self, ulog) -> dict:
         rates = {}
