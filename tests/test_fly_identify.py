@@ -157,3 +157,211 @@ def test_identification_channels_read_back_as_identify_reads_them(tmp_path):
     assert data.motors.values[-1, 3] == pytest.approx(0.43 + 1e-3 * (t.size - 1), abs=0)
     assert np.array_equal(data.thrust.values[:, 0], np.full(t.size, 0.42))
     assert data.parameters["MPC_THR_HOVER"] == 0.42 and data.airborne == [(0.0, t[-1])]
+
+
+# ---------------------------------------------------------------- the flight
+SPEED = 5.0  # vehicle s per wall s: three streams at 100-250 Hz into MAVSDK, on 2 busy cores
+IDENT_SEEDS = (130, 101)  # the fastest drawn motors (tau 0.011 s, quadratic), slow ones (linear)
+
+
+def _fly_identify(args, tmp_path, timeout=400, popen=False):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, RCAC_COMPANION_LOGS=str(tmp_path / "logs"))
+    cmd = [sys.executable, "-m", "rcac_companion.cli", "fly", "identify", *args,
+           "--speed-factor", str(SPEED), "--json"]
+    if popen:
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, env=env)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    doc = json.loads(proc.stdout) if proc.stdout.strip() else None
+    return proc.returncode, doc, proc.stderr
+
+
+def _vehicle_side(v) -> dict:
+    """What the vehicle holds after the flight: the API link's stream intervals against its
+    defaults (for the messages the flight asked), its logging profile and flight settings."""
+    from rcac_companion.flight.identification_flight import IDENTIFICATION_RATES_HZ
+
+    s = v.streams["api"]
+    ids = [m for m, _ in IDENTIFICATION_RATES_HZ.values()]
+    return {"intervals": {m: s.interval.get(m) for m in ids},
+            "defaults": {m: s.default.get(m) for m in ids},
+            "SDLOG_PROFILE": v.table["SDLOG_PROFILE"], "NAV_DLL_ACT": v.table["NAV_DLL_ACT"],
+            "MIS_TAKEOFF_ALT": v.table["MIS_TAKEOFF_ALT"], "armed": v.commander.s.armed,
+            "landed": v.commander.s.landed}
+
+
+def _assert_left_safe(side: dict, before: dict) -> None:
+    assert side["intervals"] == side["defaults"], side  # every stream back to its default
+    for name in ("SDLOG_PROFILE", "NAV_DLL_ACT", "MIS_TAKEOFF_ALT"):
+        assert side[name] == before[name], (name, side, before)
+    assert side["landed"] and not side["armed"]
+
+
+def _errors(truth, profile, rotation) -> dict[str, float]:
+    out = {"thrust": profile.rotors.max_thrust_per_rotor_n
+           / truth.rotors.max_thrust_per_rotor_n - 1,
+           "tau": profile.rotors.time_constant_up_s / truth.rotors.time_constant_up_s - 1}
+    b_true = np.array(truth.rotors.torque_per_unit_nm()) / np.array(truth.inertia_kg_m2)
+    for a, axis in enumerate(("roll", "pitch", "yaw")):
+        out[f"b_{axis}"] = rotation["axes"][axis]["effectiveness"]["value"] / b_true[a] - 1
+        out[f"J_{axis}"] = profile.inertia_kg_m2[a] / truth.inertia_kg_m2[a] - 1
+    return out
+
+
+@pytest.fixture(scope="module", params=IDENT_SEEDS)
+def identified(request, tmp_path_factory):
+    """A drawn profile flown by ``fly identify`` on the simulated vehicle (real MAVSDK over
+    loopback), identified from the fetched ULog with its own geometry and mass given."""
+    from ident_flights import random_profile, with_base_numbers
+
+    from sim.vehicle_files import write_vehicle
+    from sim.vehicles import X500
+    from sim_helpers import api_url, running_vehicle
+
+    seed = request.param
+    d = tmp_path_factory.mktemp(f"flyid-{seed}")
+    truth = random_profile(np.random.default_rng(seed), name=f"drawn-{seed}")
+    truth_file = write_vehicle(truth, d / "truth.toml")
+    base_file = write_vehicle(with_base_numbers(truth, X500), d / "base.toml")
+    with running_vehicle(vehicle=truth, speed_factor=SPEED, boot_s=0.5, seed=seed) as v:
+        before = _vehicle_side(v)
+        code, doc, err = _fly_identify(["--connect", api_url(v), "--vehicle", str(truth_file),
+                                        "--base", str(base_file), "--mass",
+                                        str(truth.mass_kg)], d)
+        side = _vehicle_side(v)
+    return truth, base_file, code, doc, err, before, side
+
+
+@pytest.mark.slow
+def test_fly_identify_flies_records_and_leaves_the_vehicle_as_it_was(identified):
+    from rcac_companion.identification.data import read_mcap_data
+
+    truth, _, code, doc, err, before, side = identified
+    assert code == 0, err[-3000:]
+    flight = doc["flight"]
+    assert flight["result"] == "completed" and flight["landed"] and flight["disarmed"]
+    report = flight["identification"]
+    assert report["flight_time_s"] <= MAX_FLIGHT_TIME_S
+    assert report["max_tilt_deg"] < report["tilt_limit_deg"]
+    assert [w["name"] for w in report["windows"]][:2] == ["hold", "roll"]
+    # the streams were raised (accepted), arrived at the rates asked (capped by the source)
+    # and were put back: the report's ACKs and the vehicle's own intervals agree
+    rates = report["stream_rates"]
+    assert all(r["result"] == 0 and r["restored"] == 0 for r in rates.values()), rates
+    assert report["samples"]["imu"]["rate_hz"] == pytest.approx(250.0, rel=0.02)
+    assert report["samples"]["motors"]["rate_hz"] == pytest.approx(100.0, rel=0.02)
+    _assert_left_safe(side, before)
+    # the ULog was logged with the identification profile and is what identify read
+    ulog = report["ulog"]
+    assert ulog["profile"]["after"] & 24 == 24 and ulog["profile_in_effect"] and ulog["path"]
+    assert doc["identification"]["log"] == ulog["path"]
+    # the recording holds the fit's channels at their rates
+    data = read_mcap_data(flight["recording"])
+    assert data.gyro_source == "/samples/imu" and data.gyro.rate_hz == pytest.approx(250, 0.02)
+    assert data.motors.values.shape[1] == 4 and data.rotor_count == 4
+    assert data.parameters["CA_ROTOR_COUNT"] == 4 and data.thrust is not None
+
+
+@pytest.mark.slow
+def test_the_identified_fields_match_the_drawn_profile(identified):
+    from sim.vehicle_files import load_vehicle
+
+    truth, _, code, doc, err, _, _ = identified
+    assert code == 0, err[-3000:]
+    ident = doc["identification"]
+    got = load_vehicle(ident["out"])
+    e = _errors(truth, got, ident["logs"][0]["rotation"])
+    # the issue's bounds, from the autopilot's own log (measured: within 1.8 % on 9 seeds)
+    assert abs(e["thrust"]) < 0.05 and abs(e["tau"]) < 0.20, (truth.name, e)
+    for axis in ("roll", "pitch", "yaw"):
+        assert abs(e[f"b_{axis}"]) < 0.05 and abs(e[f"J_{axis}"]) < 0.10, (truth.name, e)
+    assert got.mass_kg == pytest.approx(truth.mass_kg)
+
+
+@pytest.mark.slow
+def test_the_recording_alone_fits_thrust_but_not_fast_motors(identified):
+    """The 100-Hz MAVLink motor stream of the recording: thrust as well as the ULog; the
+    motor lag and effectiveness biased where the motors are fast (measured: tau +29 %, b +19
+    % for tau 0.011 s; within 4 % and 5 % for tau 0.08 s): the ULog is the data for those."""
+    from rcac_companion.identification.identify import identify
+
+    truth, base_file, code, doc, err, _, _ = identified
+    assert code == 0, err[-3000:]
+    result = identify([doc["flight"]["recording"]], base=str(base_file),
+                      mass_kg=truth.mass_kg, force=True)
+    e = _errors(truth, result.profile, result.logs[0].as_json()["rotation"])
+    assert abs(e["thrust"]) < 0.05, e
+    if truth.rotors.time_constant_up_s > 0.05:
+        assert abs(e["tau"]) < 0.20 and abs(e["J_roll"]) < 0.10, e
+    else:
+        assert e["tau"] > 0.1 and e["b_roll"] > 0.1, e  # the bias this data set has
+
+
+@pytest.mark.slow
+def test_tilt_beyond_the_limit_aborts_to_hold_and_lands(tmp_path):
+    """A steady 16 m/s wind makes PX4 lean into it beyond a tight tilt limit: abort, Hold,
+    land; the streams and the parameters put back, no vehicle file."""
+    from sim.environment import TargetEnvironment
+    from sim.wind import WindProfile
+    from sim_helpers import api_url, running_vehicle
+
+    env = TargetEnvironment(wind=WindProfile(mean_ned_m_s=(0.0, 16.0, 0.0)))
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5, environment=env) as v:
+        before = _vehicle_side(v)
+        code, doc, err = _fly_identify(["--connect", api_url(v), "--tilt-limit", "8",
+                                        "--amplitude", "1", "--no-log-download"], tmp_path)
+        assert wait_landed(v)
+        side = _vehicle_side(v)
+    flight = doc["flight"]
+    assert code != 0 and flight["result"] == "aborted", err[-2000:]
+    assert flight["reason"].startswith("tilt ") and "above the limit 8 deg" in flight["reason"]
+    assert flight["landed"] and flight["disarmed"] and doc["identification"] is None
+    assert "not identified" in err
+    _assert_left_safe(side, before)
+    assert not list((tmp_path / "logs").rglob("*.toml"))
+
+
+@pytest.mark.slow
+def test_ctrl_c_mid_excitation_lands_and_puts_the_streams_back(tmp_path):
+    import json
+    import signal
+
+    from sim.px4_commander import Mode
+    from sim_helpers import api_url, running_vehicle
+
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
+        before = _vehicle_side(v)
+        proc = _fly_identify(["--connect", api_url(v)], tmp_path, popen=True)
+        assert _wait(lambda: v.commander.s.mode is Mode.OFFBOARD, 120.0)
+        t = v.time_s
+        assert _wait(lambda: v.time_s > t + 6.0, 60.0)  # into the roll window
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=180)
+        assert wait_landed(v)
+        side = _vehicle_side(v)
+    doc = json.loads(out)
+    flight = doc["flight"]
+    assert proc.returncode != 0 and flight["result"] == "aborted", err[-2000:]
+    assert flight["reason"].startswith("interrupted")
+    assert flight["identification"]["attitude_setpoints"] > 0  # it was in an attitude window
+    _assert_left_safe(side, before)
+
+
+def _wait(cond, timeout_s: float) -> bool:
+    import time
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def wait_landed(v) -> bool:
+    return _wait(lambda: v.commander.s.landed and not v.commander.s.armed, 30.0)
