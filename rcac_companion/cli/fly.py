@@ -192,7 +192,6 @@ def cmd_fly_identify(args: argparse.Namespace) -> int:
     recording; the vehicle file beside the recording (or ``--out``)."""
     from rcac_companion.cli.identify import _name, _print
     from rcac_companion.flight.connection import parse_connection_url
-    from rcac_companion.flight.display import print_flight_summary
     from rcac_companion.flight.identification_flight import (
         ExcitationPlan,
         IdentificationFlight,
@@ -254,7 +253,7 @@ def cmd_fly_identify(args: argparse.Namespace) -> int:
             print_parameter_diff(summary["diff"], summary["parameters"])
         return 0
     if not args.json:
-        print_flight_summary(summary)
+        print_identification_flight(summary)
     if summary["result"] != "completed":
         print(f"rcac-companion: error: flight aborted: {summary['reason']}; not identified",
               file=sys.stderr)
@@ -293,3 +292,43 @@ def _identify_after(args, summary: dict, out: Path, doc: dict, say, name_of, pri
         print_result(result, out, [])
     return 0
 
+
+
+def print_identification_flight(summary: dict) -> None:
+    """The identification flight in a few lines: result, flight time and tilt, the windows,
+    what arrived, the stream rates and the log."""
+    rep = summary.get("identification") or {}
+    print(f"fly identify ({summary['parameters']}) on {summary['vehicle']}: "
+          f"{summary['result']}" + (f" - {summary['reason']}" if summary.get("reason") else ""))
+    if rep.get("flight_time_s") is not None:
+        print(f"  {rep['flight_time_s']:.1f} s in the air (estimated "
+              f"{rep['estimated_flight_time_s']:.1f} s); max tilt {rep['max_tilt_deg']:.1f} deg "
+              f"(limit {rep['tilt_limit_deg']:g})")
+    windows = rep.get("windows") or []
+    if windows:
+        print("  windows: " + ", ".join(f"{w['name']} {w['end_s'] - w['start_s']:.1f} s"
+                                       for w in windows))
+    samples = rep.get("samples") or {}
+    if samples:
+        print(f"  received: IMU {samples['imu']['rate_hz']:.0f} Hz, motor outputs "
+              f"{samples['motors']['rate_hz']:.0f} Hz; hover thrust "
+              + (f"{rep['hover_thrust']:.3f} ({rep['hover_from']})"
+                 if rep.get("hover_thrust") is not None else "not measured"))
+    rates = rep.get("stream_rates") or {}
+    if rates:
+        up = [n for n, r in rates.items() if r["result"] == 0]
+        back = [n for n, r in rates.items() if r["restored"] == 0]
+        print(f"  stream rates: {len(up)} of {len(rates)} raised, {len(back)} put back to the "
+              "defaults" + (f" ({rep['stream_rates_note']})" if rep.get("stream_rates_note")
+                            else ""))
+    ulog = rep.get("ulog") or {}
+    if ulog.get("path"):
+        prof = ulog.get("profile") or {}
+        print(f"  autopilot log: {ulog['path']} ({ulog.get('size_bytes', 0) / 1e6:.1f} MB; "
+              f"SDLOG_PROFILE {prof.get('before')} -> {prof.get('after')}"
+              + (", rebooted" if ulog.get("rebooted") else "")
+              + (", put back" if ulog.get("profile_restored") else "") + ")")
+    elif ulog.get("note"):
+        print(f"  autopilot log: {ulog['note']}")
+    print(f"  recording: {summary.get('recording')}; parameter backup: "
+          f"{summary.get('params_backup')}")
