@@ -20,6 +20,7 @@ from rcac_companion.flight.identification_flight import (
     excitation,
     motor_outputs,
     multistep,
+    position_offset,
     schedule,
     tilt_deg,
     train,
@@ -79,6 +80,21 @@ def test_schedule_windows_amplitudes_within_the_tilt_limit_and_time(kind):
             assert np.all(e == 0)
     assert plan.estimated_flight_s() <= MAX_FLIGHT_TIME_S
     plan.check()
+
+
+def test_the_drag_moves_ramp_out_and_back_north_then_east():
+    plan = ExcitationPlan()
+    w = [w for w in schedule(plan) if w.name == "drag"][0]
+    t = np.linspace(0.0, w.duration_s, 4001)
+    off = np.array([position_offset(plan, w, x) for x in t])
+    assert np.max(off[:, 0]) == pytest.approx(plan.move_m) and np.all(off[:, 2] == 0)
+    assert np.max(off[:, 1]) == pytest.approx(plan.move_m)
+    assert np.all((off[:, 0] == 0) | (off[:, 1] == 0))  # one axis at a time
+    speed = np.abs(np.diff(off[:, :2], axis=0)).max(axis=1) / np.diff(t)[0]
+    assert speed.max() <= plan.move_speed_m_s * 1.001  # smooth, never a step
+    assert np.allclose(off[-1], 0) and np.allclose(off[0], 0)
+    alt = [w for w in schedule(plan) if w.name == "altitude"][0]
+    assert position_offset(plan, alt, 0.1)[2] == -plan.altitude_step_m
 
 
 def test_plans_outside_the_limits_are_refused():

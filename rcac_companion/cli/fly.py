@@ -210,6 +210,9 @@ def cmd_fly_identify(args: argparse.Namespace) -> int:
     excitation = ExcitationPlan(attitude_deg=args.amplitude, tilt_limit_deg=args.tilt_limit,
                                 kind=args.excitation, altitude_m=args.altitude)
     excitation.check()
+    if excitation.move_m >= args.geofence[0]:
+        raise RcacError(f"the identification's {excitation.move_m:g}-m moves do not fit in "
+                        f"the geofence radius {args.geofence[0]:g} m")
     mission = identification_mission(excitation)
     plan = FlightPlan(mission, duration_s=excitation.estimated_flight_s(), settle_s=0.0,
                       rate_hz=args.rate, speed_factor=args.speed_factor,

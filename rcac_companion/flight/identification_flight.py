@@ -17,7 +17,11 @@ hold point:
 - **thrust**: multi-steps of ``thrust_fraction`` of the hover thrust on the altitude hold
   (level attitude), widths ``thrust_widths_s``;
 - **altitude**: PX4's own position control, a step of ``altitude_step_m`` up for
-  ``altitude_step_s`` and back.
+  ``altitude_step_s`` and back;
+- **drag**: PX4's own position control, ``move_m`` north and back, then east and back, the
+  setpoint moving smoothly (a half cosine) at up to ``move_speed_m_s`` with that velocity as
+  feed-forward (the linear
+  drag's speed; without it PX4's position loop lags a metre and more behind the ramp).
 
 Every attitude command is kept within ``0.5 * tilt_limit_deg`` (excitation plus position
 hold), and the flight aborts (Hold, land: the rules of
@@ -101,6 +105,8 @@ class ExcitationPlan:
         hold_s: the first hold, where the hover thrust is measured [s].
         recentre_s: PX4's position hold after each axis [s].
         altitude_step_m, altitude_step_s: the altitude step (0: none) [m, s].
+        move_m, move_speed_m_s, move_hold_s: the horizontal moves for the drag (0: none):
+            north and back, then east and back, at that speed, holding between [m, m/s, s].
         tilt_limit_deg: abort above this measured tilt [deg]; commands stay within half.
         kind: ``multistep`` or ``chirp`` for roll, pitch and yaw.
         chirp_s: a chirp window's length [s].
@@ -119,6 +125,9 @@ class ExcitationPlan:
     recentre_s: float = 2.5
     altitude_step_m: float = 0.5
     altitude_step_s: float = 2.5
+    move_m: float = 4.0
+    move_speed_m_s: float = 2.0
+    move_hold_s: float = 0.5
     tilt_limit_deg: float = 20.0
     kind: str = "multistep"
     chirp_s: float = 6.0
@@ -151,6 +160,10 @@ class ExcitationPlan:
         if not (0.0 <= self.altitude_step_m <= 2.0 and 1.0 <= self.altitude_m <= 20.0):
             raise RcacError(f"altitude {self.altitude_m:g} m must be in [1, 20] and its step "
                             f"{self.altitude_step_m:g} m in [0, 2]")
+        if not (0.0 <= self.move_m <= 10.0 and 0.3 <= self.move_speed_m_s <= 3.0
+                and 0.0 <= self.move_hold_s <= 5.0):
+            raise RcacError(f"horizontal moves: {self.move_m:g} m in [0, 10], "
+                            f"{self.move_speed_m_s:g} m/s in [0.3, 3], holds in [0, 5] s")
         if self.altitude_step_m >= self.altitude_m - 0.5 + 1e-9 and self.altitude_step_m:
             raise RcacError("the altitude step must leave 0.5 m above the ground")
 
@@ -248,7 +261,36 @@ def schedule(plan: ExcitationPlan) -> tuple[Window, ...]:
         add("recentre", "position", plan.recentre_s)
     if plan.altitude_step_m > 0.0:
         add("altitude", "position", 2.0 * plan.altitude_step_s)
+    if plan.move_m > 0.0:
+        add("drag", "position", 4.0 * _leg_s(plan))
     return tuple(out)
+
+
+def _move_s(plan: ExcitationPlan) -> float:
+    """One move's duration [s]: a half cosine of ``move_m`` peaking at ``move_speed_m_s``."""
+    return math.pi * plan.move_m / (2.0 * plan.move_speed_m_s)
+
+
+def _leg_s(plan: ExcitationPlan) -> float:
+    return _move_s(plan) + plan.move_hold_s
+
+
+def position_offset(plan: ExcitationPlan, window: Window, tau: float) -> np.ndarray:
+    """The position setpoint's offset from the hold point [m, NED] ``tau`` seconds into a
+    position window: the altitude step (up is -z), the drag window's moves (half cosines
+    peaking at ``move_speed_m_s``: out north, back, out east, back, each followed by a
+    hold; smooth, so that the velocity fed forward asks no jump in acceleration)."""
+    out = np.zeros(3)
+    if window.name == "altitude":
+        out[2] = -excitation(plan, window, tau)
+    elif window.name == "drag" and plan.move_m > 0.0:
+        leg = _leg_s(plan)
+        k = min(int(tau // leg), 3)
+        x = min((tau - k * leg) / _move_s(plan), 1.0)
+        along = 0.5 * plan.move_m * (1.0 - math.cos(math.pi * x))
+        dist = along if k % 2 == 0 else plan.move_m - along
+        out[0 if k < 2 else 1] = dist
+    return out
 
 
 def excitation(plan: ExcitationPlan, window: Window, tau: float) -> float:
@@ -612,6 +654,9 @@ class IdentificationFlight(OffboardFlight):
         if change.reboot_required and self.reboot_for_log:
             try:
                 await ld.reboot(self.ap)
+                from rcac_companion.flight.connection import wait_healthy
+
+                await wait_healthy(self.ap, 90.0)  # a real PX4 is ready some 40 s after boot
                 rep["rebooted"] = True
                 rep["profile_in_effect"] = True
                 self.event("info", "rebooted the vehicle for the logging profile")
@@ -690,6 +735,8 @@ class IdentificationFlight(OffboardFlight):
         await self._wait(lambda: self.tel.position is not None, plan.link_timeout_s * 5,
                          "a first position estimate", check=False)
         await self._prepare()
+        if self.stop_event.is_set():  # Ctrl-C while the log profile or the streams were set
+            raise FlightAbort(self.stop_reason)
         self.home = self.tel.position.copy()
         self.origin = self.home + np.array([0.0, 0.0, -plan.mission.start_altitude_m])
         self.event("info", f"home (local NED) {np.round(self.home, 2).tolist()}, hold point "
@@ -726,8 +773,9 @@ class IdentificationFlight(OffboardFlight):
         async for tau in self._ticks(w.duration_s):
             self._drain()
             if w.mode == "position":
-                up = excitation(self.excitation, w, tau)
-                self._send(p0 + np.array([0.0, 0.0, -up]), np.zeros(3), yaw0)
+                off = position_offset(self.excitation, w, tau)
+                vel = (position_offset(self.excitation, w, tau + 0.01) - off) / 0.01
+                self._send_position(p0 + off, vel, yaw0)
             else:
                 self._send_attitude(w, tau, p0, yaw0)
             self.display("identify " + w.name, self.now() - self.mission_t0, self._error())
@@ -736,6 +784,25 @@ class IdentificationFlight(OffboardFlight):
             self._measure_hover()
         self.flown_windows.append({"name": w.name, "mode": w.mode, "start_s": t0,
                                    "end_s": self.now()})
+
+    def _send_position(self, pos: np.ndarray, vel: np.ndarray, yaw: float) -> None:
+        """A position setpoint; with the velocity as feed-forward while the setpoint moves
+        (the drag window's ramps: PX4 then follows without the position loop's lag)."""
+        if not np.any(vel):
+            self._send(pos, vel, yaw)
+            return
+        from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
+
+        deg = math.degrees(yaw)
+        self.ap.offboard.set_position_velocity_ned(
+            PositionNedYaw(float(pos[0]), float(pos[1]), float(pos[2]), deg),
+            VelocityNedYaw(float(vel[0]), float(vel[1]), float(vel[2]), deg))
+        self.last_setpoint = np.asarray(pos, dtype=float)
+        self.setpoints += 1
+        t = self.now()
+        self.samples.setpoint_t.append(t)
+        self.timing.setpoint(t)
+        self._notify("setpoint", t, pos, vel, yaw)
 
     def _measure_hover(self) -> None:
         """The hover thrust: the motors' mean over the last half of the hold (what PX4 flew),
