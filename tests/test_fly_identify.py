@@ -381,3 +381,19 @@ def _wait(cond, timeout_s: float) -> bool:
 
 def wait_landed(v) -> bool:
     return _wait(lambda: v.commander.s.landed and not v.commander.s.armed, 30.0)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["fly", "helix", "--mass", "1.2"], "--mass: only for fly identify"),
+    (["fly", "identify", "--no-record"], "records the flight"),
+    (["fly", "identify", "--amplitude", "9"], "within half the tilt limit"),
+    (["fly", "identify", "--geofence", "3,20"], "do not fit in the geofence"),
+])
+def test_fly_identify_refusals_are_one_line_before_any_connection(args, message, capsys,
+                                                                   tmp_path, monkeypatch):
+    from rcac_companion.cli import main
+
+    monkeypatch.setenv("RCAC_COMPANION_LOGS", str(tmp_path))
+    assert main(args) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
