@@ -85,6 +85,7 @@ IDENTIFICATION_RATES_HZ = {
     "LOCAL_POSITION_NED": (32, 50.0),
     "SERVO_OUTPUT_RAW": (36, 100.0),
 }
+FALLBACKS = {"SERVO_OUTPUT_RAW": "ACTUATOR_OUTPUT_STATUS"}  # asked only if that one is not
 AIRFRAME_PARAMETERS = ("CA_ROTOR_COUNT", "MPC_THR_HOVER", "THR_MDL_FAC", "IMU_GYRO_CUTOFF",
                        "MAV_TYPE", "CA_AIRFRAME")
 
@@ -402,7 +403,12 @@ class StreamRates:
             return None
 
     async def raise_rates(self) -> dict[str, int | None]:
+        """Ask each rate; a message in FALLBACKS only when the one it stands in for was not
+        accepted (SERVO_OUTPUT_RAW for ACTUATOR_OUTPUT_STATUS)."""
         for name, (msgid, hz) in self.rates.items():
+            instead_of = FALLBACKS.get(name)
+            if instead_of is not None and self.results.get(instead_of) == 0:
+                continue
             self.results[name] = await self._set(msgid, 1e6 / hz)
         return self.results
 
@@ -446,14 +452,17 @@ class _Streams:
     """HIGHRES_IMU and the motor outputs, received on MAVSDK's threads (MavlinkDirect
     callbacks) into queues that the flight loop empties."""
 
-    def __init__(self, direct, count: int, parameters: dict[str, float]) -> None:
+    def __init__(self, direct, count: int, parameters: dict[str, float],
+                 servo: bool = False) -> None:
         self.direct, self.count, self.parameters = direct, count, parameters
         self.imu: deque = deque()
         self.motors: deque = deque()
         self.handles: list = []
         self.lock = threading.Lock()
         self.aos_seen = False
-        self.counts = {"HIGHRES_IMU": 0, "ACTUATOR_OUTPUT_STATUS": 0, "SERVO_OUTPUT_RAW": 0}
+        self.counts = {"HIGHRES_IMU": 0, "ACTUATOR_OUTPUT_STATUS": 0}
+        if servo:  # SERVO_OUTPUT_RAW only where ACTUATOR_OUTPUT_STATUS was refused
+            self.counts["SERVO_OUTPUT_RAW"] = 0
 
     def start(self) -> None:
         for name in self.counts:
@@ -727,7 +736,8 @@ class IdentificationFlight(OffboardFlight):
         count = int(values.get("CA_ROTOR_COUNT", 4))
         self.airframe = values
         self._notify("parameters", self.now(), "flown", values)
-        self.streams = _Streams(self.direct, count, values)
+        self.streams = _Streams(self.direct, count, values,
+                                servo=results.get("ACTUATOR_OUTPUT_STATUS") != 0)
         self.streams.start()
 
     async def _fly(self) -> None:
