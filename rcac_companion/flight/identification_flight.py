@@ -52,7 +52,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import threading
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -458,7 +457,6 @@ class _Streams:
         self.imu: deque = deque()
         self.motors: deque = deque()
         self.handles: list = []
-        self.lock = threading.Lock()
         self.aos_seen = False
         self.counts = {"HIGHRES_IMU": 0, "ACTUATOR_OUTPUT_STATUS": 0}
         if servo:  # SERVO_OUTPUT_RAW only where ACTUATOR_OUTPUT_STATUS was refused
