@@ -226,10 +226,8 @@ class FlyRequest:
     connect_timeout_s: float = 20.0
     sim_args: list[str] = field(default_factory=list)
     say: object = print
-    # another flight than OffboardFlight (same arguments; fly identify), and parameters it
-    # sets for itself (backed up, uploaded and restored as the other flight parameters)
+    # another flight than OffboardFlight, called with the same arguments (fly identify)
     flight_factory: object = None
-    extra_flight_parameters: dict[str, float] = field(default_factory=dict)
 
 
 def flight_stem(logs: Path, mission_name: str) -> Path:
@@ -336,7 +334,6 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
         for line in await check_airframe(params, req.vehicle):
             say(line)
         safety = flight_parameters(req.link_loss, req.plan.mission.start_altitude_m)
-        safety |= req.extra_flight_parameters
         targets = {**req.source.values, **safety}
         current = await params.read_many(list(targets))
         backup_file = req.out_stem.with_name(req.out_stem.name + "-backup.params")
