@@ -19,7 +19,15 @@ What differs from ``fly_target``, because a vehicle is not a scored experiment:
 - noise and wind are drawn from the seeded generator in blocks as the flight goes on, in the
   same order and distributions as ``validate``'s tables;
 - an **estimate glitch** (a step added to the position the controller sees, for a time) can be
-  injected, as a failing GPS or EKF reset would.
+  injected, as a failing GPS or EKF reset would;
+- the setpoint may be an **offboard attitude or body rates** with a collective thrust
+  (:class:`Setpoint`), which bypass the position loops (and for rates the attitude loop) of
+  the cascade (:mod:`sim.px4_autopilot`, ``S_MODE``);
+- a **tick record** (:attr:`VehicleModel.record_ticks`, off by default) keeps every rate-loop
+  tick of the last frame: the raw gyro and the accelerometer with their noise (the
+  accelerometer's noise from a generator of its own, so that the flight is the same with
+  and without it), what the controller used and what it asked of the motors
+  (:data:`TICK_COLUMNS`), for a flight log and the vehicle's high-rate streams.
 
 Frames: world local NED (origin where the estimator started, not where the vehicle stands),
 body FRD, quaternions (w, x, y, z) body -> NED; SI units.
@@ -340,7 +348,8 @@ class VehicleModel:
         self._record = False
         self.prm = parameter_vector({})
         self.active = False
-        # mem[S_MODE:]: mode, offboard q (4), thrust, body rates (3), written every frame
+        # mem[S_MODE:]: mode, offboard q (4), thrust, body rates (3): the setpoint's, kept
+        # there by set_setpoint and set_active
         self._offboard = np.zeros(S_SIZE - S_MODE)
 
     def _acc_draw(self, ticks: int) -> np.ndarray:
@@ -402,6 +411,7 @@ class VehicleModel:
         if sp.body_rates_rad_s is not None:
             off[6:9] = sp.body_rates_rad_s
         off[5] = sp.thrust
+        self.mem[S_MODE:] = off
 
     @property
     def setpoint_mode(self) -> float:
@@ -419,6 +429,7 @@ class VehicleModel:
         ground waiting for a take-off); starting resets the controller's memory."""
         if active and not self.active:
             self.mem[:] = 0.0
+            self.mem[S_MODE:] = self._offboard
         self.active = bool(active)
 
     def inject_glitch(self, start_s: float, duration_s: float, offset_ned_m) -> None:
@@ -438,7 +449,6 @@ class VehicleModel:
             self.acc_noise = np.vstack([self.acc_noise[self.counters[C_NOISE]:],
                                         self._acc_draw(NOISE_BLOCK_TICKS)])
             self.counters[C_NOISE] = 0
-        self.mem[S_MODE:] = self._offboard
         advance_kernel(self.x, steps, self.h, env.rate_every, env.position_every,
                        env.attitude_every, env.delay_steps, self.plant, self.rotor_xy,
                        self.rotor_dir, self.wind.next(steps), self.noise, self.gyro_coef,

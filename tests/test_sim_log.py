@@ -509,9 +509,15 @@ async def _flight_and_download(v, out: Path) -> dict:
 
 
 def test_mavsdk_downloads_the_flight_log(tmp_path):
-    with running_vehicle(speed_factor=4.0, boot_s=0.5, log_dir=tmp_path / "vehicle") as v:
+    stats = tmp_path / "stats.json"
+    with running_vehicle(speed_factor=4.0, boot_s=0.5, log_dir=tmp_path / "vehicle",
+                         stats_path=stats) as v:
         doc = asyncio.run(_flight_and_download(v, tmp_path / "out"))
         on_vehicle = v.logger.files[0]
+    import json
+
+    logger_stats = json.loads(stats.read_text())["logger"]
+    assert logger_stats["files"] == [str(on_vehicle)] and logger_stats["samples"] > 1000
     change = doc["change"]
     assert (change.before, change.after, change.changed, change.reboot_required) == \
         (1, 25, True, True)
@@ -562,3 +568,75 @@ def test_newest_log_is_the_latest_date_then_the_highest_id():
     assert newest(entries[:2]).id == 0
     with pytest.raises(LogDownloadError, match="no logs"):
         newest([])
+
+
+PX4_SITL = Path(__file__).resolve().parents[2] / "shared" / "data" / "px4-sitl"
+
+
+def _tlog(path: Path) -> list:
+    from pymavlink import mavutil
+
+    if not path.is_file():
+        pytest.skip(f"recorded PX4 session not present ({path})")
+    log = mavutil.mavlink_connection(str(path), dialect="development")
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append(m)
+    return out
+
+
+def test_recorded_log_request_gets_the_answer_real_px4_gave(tmp_path):
+    """The client's LOG_REQUEST_LIST of the real PX4 v1.15.2 SITL session, byte for byte, to a
+    vehicle logging from boot as that SITL did (SDLOG_MODE 1): one LOG_ENTRY, id 0, num_logs 1,
+    last_log_num 0, the log being written with its size so far, the file's time as time_utc."""
+    rec = PX4_SITL / "offboard-attitude"
+    request = [m for m in _tlog(rec / "session.app_to_px4.tlog")
+               if m.get_type() == "LOG_REQUEST_LIST"][0]
+    (real,) = [m for m in _tlog(rec / "session.px4_to_app.tlog")
+               if m.get_type() == "LOG_ENTRY"][:1]
+    with running_vehicle(parameters={"SDLOG_MODE": 1}, boot_s=0.3,
+                         log_dir=tmp_path / "logs") as v:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        sock.bind(("127.0.0.1", 0))
+        try:
+            time.sleep(1.2)
+            sock.sendto(request.get_msgbuf(), ("127.0.0.1", v.config.ports["api"][0]))
+            (ours,) = _replies(sock, ("LOG_ENTRY",), want=1)
+        finally:
+            sock.close()
+        size_now = v.logger.path.stat().st_size
+    assert (request.start, request.end) == (0, 0xFFFF)
+    assert (ours.id, ours.num_logs, ours.last_log_num) == \
+        (real.id, real.num_logs, real.last_log_num) == (0, 1, 0)
+    assert 0 < ours.size <= size_now
+    assert abs(ours.time_utc - time.time()) < 5.0
+
+
+@pytest.mark.parametrize("profile", [1 | 8 | 16, 1])
+def test_identify_fits_the_vehicle_from_its_own_log(tmp_path, profile):
+    """identify on the vehicle's own ULog of a take-off, hover and landing (the log only; the
+    mass given): at full rate it finds the x500's thrust coefficient, roll/pitch inertia
+    and motor lag; with the default profile (motors at 10 Hz, torque at 50 Hz) the fit is
+    refused as poor, which is why ``fly identify`` sets SDLOG_PROFILE."""
+    from rcac_companion.identification.data import IdentificationError
+    from rcac_companion.identification.identify import identify
+
+    v = _vehicle(tmp_path, {"SDLOG_PROFILE": profile})
+    try:
+        _fly(v, 20.0, land_at=(12.0,))
+        path = v.logger.files[0]
+    finally:
+        v.close()
+    if profile == 1:
+        with pytest.raises(IdentificationError, match="the fit is poor"):
+            identify([path], mass_kg=X500.mass_kg)
+        return
+    result = identify([path], mass_kg=X500.mass_kg)
+    got, r = result.profile, X500.rotors
+    assert got.rotors.thrust_coefficient == pytest.approx(r.thrust_coefficient, rel=0.03)
+    for i in (0, 1):
+        assert got.inertia_kg_m2[i] == pytest.approx(X500.inertia_kg_m2[i], rel=0.05)
+    tau = got.rotors.time_constant_up_s
+    assert r.time_constant_up_s <= tau <= r.time_constant_down_s  # one lag for both ways
+    assert got.px4_airframe["MPC_THR_HOVER"] == pytest.approx(0.6, abs=0.03)
