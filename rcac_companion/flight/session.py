@@ -230,6 +230,8 @@ class FlyRequest:
     connect_timeout_s: float = 20.0
     sim_args: list[str] = field(default_factory=list)
     say: object = print
+    # another flight than OffboardFlight, called with the same arguments (fly identify)
+    flight_factory: object = None
 
 
 def flight_stem(logs: Path, mission_name: str) -> Path:
@@ -392,7 +394,8 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         live = _LiveAdapter(req.rerun, req.plan)
         observers.append(live)
     display = FlightDisplay(enabled=req.say is not None)
-    flight = OffboardFlight(ap, req.plan, observers, stop, display.update)
+    flight = (req.flight_factory or OffboardFlight)(ap, req.plan, observers, stop,
+                                                    display.update)
     flight_ref.append(flight)
 
     async def restore_gains():  # after ringing, in the air: the backup of what was flown
@@ -410,8 +413,11 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         summary["mavsdk_warnings"] = len(warnings)
         summary["mavsdk_resends"] = sum("sending again" in text for _, _, text in warnings)
         if recorder is not None:
-            for _t, level, text in warnings:
-                recorder.event(flight.now(), level, f"mavsdk: {text}")
+            for _t, level, text in warnings:  # MAVSDK's WARN, ERR: the log's levels
+                level = {"warn": "warning", "err": "error"}.get(level, level)
+                recorder.event(flight.now(), level if level in ("debug", "info", "warning",
+                                                                 "error", "fatal")
+                               else "warning", f"mavsdk: {text}")
         if live is not None:
             summary["rerun"] = live.close()
     late = warning_line(outcome.timing)
@@ -517,6 +523,7 @@ def _outcome_json(o: FlightOutcome) -> dict:
         "timing": o.timing,
         "ringing": o.ringing, "restored_in_air": o.restored_in_air,
         "events": [{"t_s": round(t, 3), "level": lv, "text": tx} for t, lv, tx in o.events],
+        **getattr(o, "extra", {}),
     }
 
 
