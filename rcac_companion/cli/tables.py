@@ -192,6 +192,13 @@ def print_against(doc: dict, console: Console | None = None) -> None:
         console.print(f"{group} / baseline (horizontal): real {r['real']:.2f}, predicted "
                       f"{r['predicted']:.2f}")
     for f in doc["flights"]:
+        fits = [(name, f["predicted"].get(key)) for name, key in
+                (("roll", "roll_fit_pct"), ("pitch", "pitch_fit_pct"),
+                 ("yaw rate", "yaw_rate_fit_pct"))]
+        if f.get("kind") == "attitude":
+            shown = ", ".join(f"{name} {v:.0f} %" for name, v in fits if v is not None)
+            console.print(f"{escape(f['label'])}: time-history fit of the prediction (100 % = "
+                          f"the flight, 0 % = its mean): {shown or 'no axis excited'}")
         if f["predicted"].get("unstable"):
             console.print(f"{f['label']}: predicted unstable: "
                           f"{'; '.join(f['predicted']['unstable'])}")

@@ -628,18 +628,40 @@ def predict(flight: RealFlight, vehicle, environment, seeds: int = 3,
 
 def compare_flights(paths, vehicle, environment, seeds: int = 3, progress=None,
                     estimator: str = "drawn", mission: Mission | None = None) -> dict:
-    """``{"flights": [{"file", "label", "mission", "start", "real", "predicted", "ratio"}],
-    "ratios_to_baseline": {...}}`` for the real flights at ``paths``; ratios to the mean of the
-    flights whose label starts with ``baseline`` when there are any. ``mission``: the mission
-    flown (None: each recording's own, or the first of :data:`SEARCH_ORDER` that fits)."""
+    """``{"flights": [{"file", "label", "mission", "kind", "start", "real", "predicted",
+    "ratio"}], "ratios_to_baseline": {...}}`` for the real flights at ``paths``; ratios to the
+    mean of the flights whose label starts with ``baseline`` when there are any. ``mission``:
+    the mission flown (None: each recording's own, or the first of :data:`SEARCH_ORDER` that
+    fits). A recording of attitude setpoints (``fly identify``; kind ``"attitude"``) is
+    predicted by :mod:`rcac_companion.transfer.attitude_flights` (attitude figures and the
+    time-history fit) unless a ``mission`` is named."""
+    from rcac_companion.transfer.attitude_flights import (
+        load_attitude_flight,
+        predict_attitude_flight,
+    )
+
     flights = []
     for i, p in enumerate(paths):
+        att = load_attitude_flight(Path(p)) if mission is None else None
+        if att is not None:  # an identification flight: its attitude response predicted
+            pred = predict_attitude_flight(att, vehicle, environment, seeds)
+            ratio = {a: (pred[a] / att.real[a] if pred.get(a) and att.real.get(a) else None)
+                     for a in att.real}
+            text = (f"{len(att.spans)} spans of attitude setpoints, {att.duration_s:.1f} s, "
+                    "replayed from the flight's state at each span's start")
+            flights.append({"file": str(p), "label": att.label, "mission": "attitude setpoints",
+                            "kind": "attitude", "start": {"text": text},
+                            "real": att.real, "predicted": pred, "ratio": ratio,
+                            "spans_s": [list(s) for s in att.spans]})
+            if progress is not None:
+                progress((i + 1) / len(paths))
+            continue
         f = load_real_flight(Path(p), mission=mission)
         pred = predict(f, vehicle, environment, seeds, estimator)
         ratio = {a: (pred[a] / f.real[a] if pred.get(a) and f.real.get(a) else None)
                  for a in (*AXES, *ATTITUDE)}
         flights.append({"file": str(p), "label": f.label, "mission": f.start.mission.name,
-                        "start": f.start.as_json() | {"text": f.start.describe()},
+                        "kind": "mission", "start": f.start.as_json() | {"text": f.start.describe()},
                         "real": f.real, "predicted": pred, "ratio": ratio,
                         "window_s": list(f.window), "mission_start_s": f.mission_start_s})
         if progress is not None:
