@@ -18,8 +18,9 @@ Scored over the spans, on the estimate (what PX4's controller saw) in both: roll
 standard deviation, the largest tilt, roll-, pitch- and yaw-rate RMS (the keys of
 :data:`ATTITUDE_KEYS`), and the time-history fit of roll, pitch and yaw rate
 (:func:`fit_percent`: 100 % = the prediction is the flight; 0 % = no better than the
-flight's mean; none for an axis the flight did not excite, :data:`MIN_ANGLE_STD_DEG`). Nothing of the flight enters the prediction but its setpoints, its
-parameters and each span's initial state.
+flight's mean; none for an axis the flight did not excite, :data:`MIN_ANGLE_STD_DEG`).
+Nothing of the flight enters the prediction but its setpoints, its parameters and each
+span's initial state.
 
 The app's MCAP recordings carry the setpoints sent (``/samples/attitude_setpoint``); a PX4
 ULog of the same flight does not say which attitude setpoints came from offboard, and is
@@ -231,7 +232,7 @@ def replay_span(flight: AttitudeFlight, span: tuple[float, float], vehicle, envi
     quats = np.empty((times.size, 4))
     rates = np.empty((times.size, 3))
     idx = np.searchsorted(flight.setpoint_t, times, side="right") - 1
-    for k, t in enumerate(times):
+    for k in range(times.size):
         i = max(int(idx[k]), 0)
         q = flight.setpoint_q[i]
         model.set_setpoint(Setpoint(position_ned_m=tuple(pos), attitude_q=tuple(q),

@@ -661,7 +661,8 @@ def compare_flights(paths, vehicle, environment, seeds: int = 3, progress=None,
         ratio = {a: (pred[a] / f.real[a] if pred.get(a) and f.real.get(a) else None)
                  for a in (*AXES, *ATTITUDE)}
         flights.append({"file": str(p), "label": f.label, "mission": f.start.mission.name,
-                        "kind": "mission", "start": f.start.as_json() | {"text": f.start.describe()},
+                        "kind": "mission",
+                        "start": f.start.as_json() | {"text": f.start.describe()},
                         "real": f.real, "predicted": pred, "ratio": ratio,
                         "window_s": list(f.window), "mission_start_s": f.mission_start_s})
         if progress is not None:
