@@ -5,6 +5,7 @@ MAVSDK over UDP loopback, with a drawn profile, then identify against the drawn 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -397,3 +398,45 @@ def test_fly_identify_refusals_are_one_line_before_any_connection(args, message,
     assert main(args) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+
+
+@pytest.mark.slow
+def test_validate_against_the_identification_flight_checks_the_profile(identified, capsys):
+    """The loop closed (README, "Your own airframe"): ``validate --against`` the flight the
+    profile came from, with the identified profile, predicts its attitude response as well
+    as the drawn truth does (the smaller of the roll and pitch time-history fits within 5
+    points of the truth's; measured: seed 101 90 % and 90 %, seed 130 72.6 % and 72.7 %),
+    and better than the base profile it started from (59 %, 51 %)."""
+    import json
+
+    from rcac_companion.cli import main
+
+    truth, base_file, code, doc, err, _, _ = identified
+    assert code == 0, err[-3000:]
+    recording, out = doc["flight"]["recording"], doc["identification"]["out"]
+    truth_file = Path(base_file).with_name("truth.toml")  # written by the fixture
+    fits = {}
+    for name, vehicle in (("identified", out), ("truth", truth_file), ("base", base_file)):
+        assert main(["validate", "--against", recording, "--vehicle", str(vehicle),
+                     "--seeds", "1", "--json"]) == 0
+        flight = json.loads(capsys.readouterr().out)["flights"][0]
+        assert flight["kind"] == "attitude"
+        fits[name] = min(flight["predicted"]["roll_fit_pct"],
+                         flight["predicted"]["pitch_fit_pct"])
+    assert fits["identified"] >= 60 and fits["identified"] >= fits["truth"] - 5, fits
+    assert fits["identified"] > fits["base"], fits
+
+
+@pytest.mark.slow
+def test_the_flown_identification_predicts_the_helix_as_the_truth_does(identified):
+    """The issue's bound: validate's prediction of a helix (PX4's defaults with the
+    profile's hover thrust) with the identified profile within 10 % of the truth's."""
+    from test_identification import _helix_rms
+
+    from sim.vehicle_files import load_vehicle
+
+    truth, _, code, doc, err, _, _ = identified
+    assert code == 0, err[-3000:]
+    got = load_vehicle(doc["identification"]["out"])
+    true_rms, got_rms = _helix_rms(truth), _helix_rms(got)
+    assert got_rms == pytest.approx(true_rms, rel=0.10), (true_rms, got_rms)

@@ -158,47 +158,64 @@ def print_parameter_diff(rows: list[dict], label: str,
 
 
 def print_against(doc: dict, console: Console | None = None) -> None:
-    """Real vs predicted figures per real flight (position cm, yaw mrad), the real row and the
-    prediction below it, the prediction's ratio to the real horizontal RMS, and each
-    parameter set over the baseline."""
-    from rich import box
+    """Real vs predicted figures per real flight, the real row and the prediction below it:
+    mission flights (position cm, yaw mrad, attitude; the prediction's ratio to the real
+    horizontal RMS; each parameter set over the baseline) in one table, attitude-setpoint
+    flights (``fly identify``'s: attitude figures and the time-history fit) in another."""
 
     console = console or Console()
-    table = FittedTable(title=f"real PX4 flights and the target model ({doc['vehicle']}, "
-                        f"environment {doc['environment']}, {doc['seeds']} seeds): RMS of "
-                        "estimate minus setpoint, each flight and its prediction below",
-                        box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
-    columns = (("horizontal", "xy\ncm", 100, ".1f", "error"), ("x", "x\ncm", 100, ".1f", "error"),
-               ("y", "y\ncm", 100, ".1f", "error"), ("z", "z\ncm", 100, ".1f", "error"),
-               ("yaw", "yaw\nmrad", 1e3, ".1f", "error"),
-               ("roll_std_deg", "roll\nsd\ndeg", 1.0, ".1f", "attitude"),
-               ("tilt_max_deg", "tilt\nmax\ndeg", 1.0, ".0f", "attitude"),
-               ("roll_rate_rms", "p\nRMS\nrad/s", 1.0, ".2f", "attitude"))
+    missions = [f for f in doc["flights"] if f.get("kind") != "attitude"]
+    attitude = [f for f in doc["flights"] if f.get("kind") == "attitude"]
+    head = f"({doc['vehicle']}, environment {doc['environment']}, {doc['seeds']} seeds)"
+    if missions:
+        columns = (("horizontal", "xy\ncm", 100, ".1f", "error"),
+                   ("x", "x\ncm", 100, ".1f", "error"), ("y", "y\ncm", 100, ".1f", "error"),
+                   ("z", "z\ncm", 100, ".1f", "error"),
+                   ("yaw", "yaw\nmrad", 1e3, ".1f", "error"),
+                   ("roll_std_deg", "roll\nsd\ndeg", 1.0, ".1f", "attitude"),
+                   ("tilt_max_deg", "tilt\nmax\ndeg", 1.0, ".0f", "attitude"),
+                   ("roll_rate_rms", "p\nRMS\nrad/s", 1.0, ".2f", "attitude"))
+        _against_table(console, f"real PX4 flights and the target model {head}: RMS of "
+                       "estimate minus setpoint, each flight and its prediction below",
+                       missions, columns, "horizontal")
+    for group, r in doc.get("ratios_to_baseline", {}).items():
+        console.print(f"{group} / baseline (horizontal): real {r['real']:.2f}, predicted "
+                      f"{r['predicted']:.2f}")
+    if attitude:
+        columns = (("roll_std_deg", "roll\nsd\ndeg", 1.0, ".2f", "attitude"),
+                   ("pitch_std_deg", "pitch\nsd\ndeg", 1.0, ".2f", "attitude"),
+                   ("tilt_max_deg", "tilt\nmax\ndeg", 1.0, ".1f", "attitude"),
+                   ("roll_rate_rms", "p\nRMS\nrad/s", 1.0, ".3f", "rates"),
+                   ("pitch_rate_rms", "q\nRMS\nrad/s", 1.0, ".3f", "rates"),
+                   ("yaw_rate_rms", "r\nRMS\nrad/s", 1.0, ".3f", "rates"),
+                   ("roll_fit_pct", "roll\nfit\n%", 1.0, ".0f", "fit"),
+                   ("pitch_fit_pct", "pitch\nfit\n%", 1.0, ".0f", "fit"),
+                   ("yaw_rate_fit_pct", "r\nfit\n%", 1.0, ".0f", "fit"))
+        _against_table(console, f"attitude-setpoint flights and the model {head}: the "
+                       "spans replayed from the flight's state; fit: 100 % = the flight, "
+                       "0 % = its mean", attitude, columns, "roll_std_deg")
+    for f in doc["flights"]:
+        if f["predicted"].get("unstable"):
+            console.print(f"{f['label']}: predicted unstable: "
+                          f"{'; '.join(f['predicted']['unstable'])}")
+
+
+def _against_table(console: Console, title: str, flights: list[dict], columns: tuple,
+                   ratio_key: str) -> None:
+    from rich import box
+
+    table = FittedTable(title=title, box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1))
     table.add_column("flight", justify="left", key=True)
     for _, head, _, _, group in columns:
         table.add_column(head, group=group)
     table.add_column("pred/\nreal", group="ratio")
-    for f in doc["flights"]:
+    for f in flights:
         for which in ("real", "predicted"):
             row = f[which]
             cells = ["-" if row.get(k) is None else f"{row[k] * s:{fmt}}"
                      for k, _, s, fmt, _ in columns]
-            ratio = f["ratio"].get("horizontal") if which == "predicted" else None
+            ratio = f["ratio"].get(ratio_key) if which == "predicted" else None
             table.add_row(escape(f["label"]) if which == "real" else "  predicted", *cells,
                           "" if ratio is None else f"{ratio:.2f}",
                           end_section=which == "predicted")
     console.print(table)
-    for group, r in doc.get("ratios_to_baseline", {}).items():
-        console.print(f"{group} / baseline (horizontal): real {r['real']:.2f}, predicted "
-                      f"{r['predicted']:.2f}")
-    for f in doc["flights"]:
-        fits = [(name, f["predicted"].get(key)) for name, key in
-                (("roll", "roll_fit_pct"), ("pitch", "pitch_fit_pct"),
-                 ("yaw rate", "yaw_rate_fit_pct"))]
-        if f.get("kind") == "attitude":
-            shown = ", ".join(f"{name} {v:.0f} %" for name, v in fits if v is not None)
-            console.print(f"{escape(f['label'])}: time-history fit of the prediction (100 % = "
-                          f"the flight, 0 % = its mean): {shown or 'no axis excited'}")
-        if f["predicted"].get("unstable"):
-            console.print(f"{f['label']}: predicted unstable: "
-                          f"{'; '.join(f['predicted']['unstable'])}")
