@@ -173,7 +173,7 @@ def cmd_params_step(args: argparse.Namespace) -> int:
             backup = args.backup or default_backup
             check_writable_folder(backup.parent)
             work = lambda ap: pc.upload(ap, source, backup, vehicle.name, say)  # noqa: E731
-    doc = run_async(pc.with_autopilot(args.connect, vehicle.name, say, work,
+    doc = run_async(pc.with_autopilot(args.connect, vehicle, say, work,
                                        args.connect_timeout))
     if args.json:
         print(json.dumps(json_safe(doc), indent=2))

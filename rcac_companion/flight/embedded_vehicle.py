@@ -75,6 +75,24 @@ class EmbeddedVehicle:
         self.proc: subprocess.Popen | None = None
         self.banner = ""
         self._log = tempfile.TemporaryFile(mode="w+")
+        self._files: list[str] = []
+
+    @classmethod
+    def flying(cls, vehicle, args: list[str], speed_factor: float,
+               instance: int | None = None) -> EmbeddedVehicle:
+        """The simulated vehicle flying ``vehicle`` (a :class:`sim.vehicle_profile.
+        VehicleProfile`): a built-in by its name, any other profile (a user's vehicle file,
+        one ``identify`` wrote) through a temporary copy of it, removed at :meth:`stop`."""
+        from sim.vehicle_files import BUILTIN_NAMES, load_builtin, write_vehicle
+
+        if vehicle.name in BUILTIN_NAMES and load_builtin(vehicle.name) == vehicle:
+            return cls(["--vehicle", vehicle.name, *args], speed_factor, instance)
+        fd, name = tempfile.mkstemp(prefix="rcac-vehicle-", suffix=".toml")
+        os.close(fd)
+        write_vehicle(vehicle, name)
+        embedded = cls(["--vehicle", name, *args], speed_factor, instance)
+        embedded._files.append(name)
+        return embedded
 
     @property
     def url(self) -> str:
@@ -164,6 +182,12 @@ class EmbeddedVehicle:
         if self.proc is not None and self.proc.stdout:
             self.proc.stdout.close()
         self._log.close()
+        for name in self._files:
+            try:
+                os.unlink(name)
+            except OSError:
+                pass
+        self._files.clear()
 
     def __enter__(self) -> EmbeddedVehicle:
         return self.start()

@@ -14,16 +14,17 @@ from rcac_companion.flight.parameters import VehicleParameters, mav_type, parame
 from rcac_companion.flight.session import ParameterSource, write_backup
 
 
-async def with_autopilot(url_text: str | None, vehicle_name: str, say,
+async def with_autopilot(url_text: str | None, vehicle, say,
                          work: Callable[[Autopilot], Awaitable[dict]],
                          connect_timeout_s: float = 20.0) -> dict:
-    """Run ``work`` on a connected autopilot (the embedded simulated vehicle if no URL)."""
+    """Run ``work`` on a connected autopilot (the embedded simulated vehicle flying
+    ``vehicle``, a profile, if no URL)."""
 
     from rcac_companion.flight.embedded_vehicle import EmbeddedVehicle
 
     embedded = None
     if url_text is None:
-        embedded = EmbeddedVehicle(["--vehicle", vehicle_name, "--boot-time", "0"], 1.0)
+        embedded = EmbeddedVehicle.flying(vehicle, ["--boot-time", "0"], 1.0)
         say(f"no --connect: using a fresh simulated vehicle (instance {embedded.instance}); "
             "give --connect URL for a real one")
         await embedded.start_async(say)

@@ -304,8 +304,8 @@ async def fly_session(req: FlyRequest) -> dict:
     embedded = None
     url_text = req.connect_url
     if url_text is None:
-        embedded = EmbeddedVehicle(["--vehicle", req.vehicle.name, *req.sim_args],
-                                   req.plan.speed_factor)
+        embedded = EmbeddedVehicle.flying(req.vehicle, list(req.sim_args),
+                                          req.plan.speed_factor)
         say(f"no --connect: starting the simulated vehicle (instance {embedded.instance}, "
             f"speed x{req.plan.speed_factor:g})")
         await embedded.start_async(say)
