@@ -9,7 +9,12 @@ import sys
 import time
 from pathlib import Path
 
-from rcac_companion.cli.common import check_writable_folder, path_type, positive_seconds
+from rcac_companion.cli.common import (
+    check_writable_folder,
+    path_type,
+    phase_margin_type,
+    positive_seconds,
+)
 from rcac_companion.errors import RcacError
 
 
@@ -28,9 +33,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     learn.add_argument("--hyperparameters", default="default", metavar="NAME|PATH",
                        help="preset (default, paper, paper-literal, paper-reproduction) or a "
                        ".toml file")
-    learn.add_argument("--vehicle", default="paper", metavar="NAME|PATH",
-                       help="source vehicle profile: paper (default), x500, sih-quadx or a "
-                       "vehicle .toml file")
+    learn.add_argument("--vehicle", default=None, metavar="NAME|PATH",
+                       help="vehicle profile: paper, x500, sih-quadx or a vehicle .toml file; "
+                       "given, the run learns on it: its actuators (motor lag, thrust curve, "
+                       "saturation), drag, thrust and PX4's 45-deg tilt limit "
+                       "(docs/learning.md); not given: the paper's ideal model and vehicle")
+    learn.add_argument("--plant", choices=("ideal", "vehicle"), default=None,
+                       help="ideal: the rigid body of --vehicle only (mass, inertia); vehicle: "
+                       "with its actuators (default when --vehicle is given)")
+    learn.add_argument("--environment", default=None, metavar="NAME",
+                       help="feedback delays of a target environment as validate has them "
+                       "(default, px4-gps): lags on the measured signals and the command delay "
+                       "(default: none, the true state)")
+    learn.add_argument("--px4-ready", action="store_true",
+                       help="learn inside PX4's feasible set for --vehicle: every mapped value "
+                       "within PX4's range (no clamp, no sign reversed) and the attitude loops' "
+                       "phase margin held with the motor lag (no margin step)")
+    learn.add_argument("--min-phase-margin", type=phase_margin_type, default=45.0,
+                       metavar="DEG", help="with --px4-ready: the attitude loops' phase margin "
+                       "to hold (default 45, as fly and validate enforce it; 0: none)")
     learn.add_argument("--integrator", choices=("dopri5", "rk4", "ode45"), default="dopri5",
                        help="dopri5: adaptive Dormand-Prince 5(4), rtol 1e-8 (default); "
                        "rk4: fixed-step RK4 (MATLAB's ode4); ode45: Dormand-Prince at "
@@ -76,9 +97,18 @@ def cmd_learn(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     hp = load_hyperparameters(args.hyperparameters)
     try:
-        vehicle = get_vehicle(args.vehicle)
+        vehicle = get_vehicle(args.vehicle or "paper")
     except ValueError as exc:
         raise RcacError(str(exc)) from None
+    plant_kind = args.plant or ("ideal" if args.vehicle is None else "vehicle")
+    if args.px4_ready and args.vehicle is None:
+        raise RcacError("--px4-ready needs --vehicle: the profile whose PX4 ranges, torque per "
+                        "unit and motor lag the gains are learned in (x500, sih-quadx or a "
+                        "vehicle .toml file)")
+    from rcac_companion.transfer.px4_mapping import learning_setup, px4_ready_check
+
+    hp, plant, feasible = learning_setup(hp, vehicle, plant_kind, args.environment,
+                                         args.px4_ready, args.min_phase_margin)
     duration = mission.duration_s if args.duration is None else args.duration
     if args.step > duration:
         raise RcacError(f"--step {args.step:g} s is longer than the run ({duration:g} s)")
@@ -103,7 +133,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     with progress_bar(f"learning {mission.name}, {duration:g} s", enabled=True) as advance:
         run, gains = learn_gains(mission, hp, vehicle, duration, args.step, progress=advance,
-                                 integrator=args.integrator)
+                                 integrator=args.integrator, plant=plant, feasible=feasible)
     compute_s = time.perf_counter() - started
 
     plots: list[Path] = []
@@ -127,6 +157,12 @@ def cmd_learn(args: argparse.Namespace) -> int:
         "compute_s": compute_s,
         "kernels": kernels,
     }
+    if plant is not None:
+        summary["learning_plant"] = plant.as_dict()
+    if feasible is not None:
+        summary["px4_ready"] = px4_ready_check(gains.values, vehicle, feasible, args.environment)
+        for line in summary["px4_ready"]["changed"]:
+            print(f"WARNING --px4-ready: the mapping still changes {line}", file=sys.stderr)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -134,3 +170,4 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
         print_learning_summary(summary, mission.name)
     return 0
+

@@ -35,11 +35,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                                MAX_BUDGET), default=None, metavar="N",
                       help="points to evaluate (grid: first N; random: 100; de: 300; at most "
                       f"{MAX_BUDGET})")
-    tune.add_argument("--objective", choices=("source", "transfer", "combined"),
+    tune.add_argument("--objective", choices=("source", "transfer", "combined", "predicted-px4"),
                       default="source",
                       help="source: learning-run RMS vs thresholds; transfer: learned gains "
                       "as PX4 parameters in the target over the baseline; combined: both "
-                      "(<= 1 meets the thresholds and transfers within 1.3x)")
+                      "(<= 1 meets the thresholds and transfers within 1.3x); predicted-px4: "
+                      "validate's prediction of the real flight (learned on --vehicle with "
+                      "--environment's delays, mapped as fly applies it, flown in the target "
+                      "with that vehicle and environment) over the PX4 baseline's")
+    tune.add_argument("--vehicle", default="sih-quadx", metavar="NAME|PATH",
+                      help="predicted-px4: the vehicle profile learned on and flown "
+                      "(default sih-quadx)")
+    tune.add_argument("--environment", default="px4-gps", metavar="NAME",
+                      help="predicted-px4: the target environment (default px4-gps)")
+    tune.add_argument("--px4-ready", action="store_true",
+                      help="predicted-px4: learn in PX4's feasible set (learn --px4-ready)")
     tune.add_argument("--workers", type=number_type(int, 1, True, "a whole number", "at least 1",
                                                 MAX_WORKERS), default=None, metavar="K",
                       help=f"worker processes (default: all cores; at most {MAX_WORKERS})")
@@ -88,7 +98,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
             result = search(space_path, missions, args.method, args.budget, args.objective,
                             executor, out, resume=args.resume, seed=args.seed,
-                            progress=progress)
+                            progress=progress, vehicle=args.vehicle,
+                            environment=args.environment, px4_ready=args.px4_ready)
     finally:
         executor.close()
     best_file = write_best(result, space_path, out / "best-hyperparameters.toml")

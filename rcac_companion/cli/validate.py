@@ -92,7 +92,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      "(default), or each flight's own (estimate minus the simulator's truth, "
                      "when the log has it)")
     val.add_argument("--environment", default=None, metavar="NAME",
-                     help="with --against: sensors, estimator and delays of the target: "
+                     help="sensors, estimator and delays of the target: "
                      "default, or px4-gps (PX4's EKF with GPS, as calibrated on real PX4 SITL "
                      "flights); without it the one `identify` chose for --vehicle's profile, "
                      "else default")
@@ -177,6 +177,14 @@ def target_environment(args: argparse.Namespace, vehicle):
 
     sensors = SensorProfile() if args.delay is None else SensorProfile(delay_s=args.delay)
     env = TargetEnvironment(sensors=sensors, wind=WindProfile(gust_std_m_s=args.gusts))
+    if getattr(args, "environment", None) is not None:  # a named one, --delay/--gusts over it
+        import dataclasses
+
+        env = environment_named(args.environment)
+        if args.delay is not None:
+            env = dataclasses.replace(env, sensors=dataclasses.replace(env.sensors,
+                                                                       delay_s=args.delay))
+        env = dataclasses.replace(env, wind=WindProfile(gust_std_m_s=args.gusts))
     fly = None
     if args.target == "rotorpy":
         from rcac_companion.transfer.rotorpy_target import (

@@ -48,12 +48,46 @@ from rcac_companion.learning.controller import (
     ppi_loop,
 )
 from rcac_companion.learning.hyperparameters import Hyperparameters, filter_arrays
+from rcac_companion.learning.px4_ready import (
+    ROW_SIZE,
+    WORK_ROWS,
+    Px4FeasibleSet,
+    project_gains,
+)
 from rcac_companion.learning.rcac import block_size, rcac_derivative, rcac_gains
+from rcac_companion.learning.vehicle_plant import (
+    EXT_ACT_START,
+    EXT_ACTUATORS,
+    EXT_CMD_DELAY,
+    EXT_D_ATT,
+    EXT_D_POS,
+    EXT_D_RATE,
+    EXT_DELAY_START,
+    EXT_DELAYS,
+    EXT_DRAG_ANG,
+    EXT_DRAG_LIN,
+    EXT_DRAG_QUAD,
+    EXT_FMAX,
+    EXT_KF,
+    EXT_MODEL,
+    EXT_PROJECT,
+    EXT_SIZE,
+    EXT_SMAX,
+    EXT_SMIN,
+    EXT_TDOWN,
+    EXT_TUP,
+    RMAT_COLS,
+    LearningPlant,
+)
 from rcac_companion.missions import Mission, reference
 from sim.aot import kernel, njit
 from sim.rigid_body import STATE_SIZE as BODY_SIZE
-from sim.rigid_body import normalize_quaternion, rigid_body_derivative
-from sim.rotations import quat_to_rotation, rotation_to_euler321
+from sim.rigid_body import (
+    normalize_quaternion,
+    rigid_body_derivative,
+    rigid_body_derivative_forced,
+)
+from sim.rotations import quat_to_rotation, rotation_to_euler321, wrap_pi
 from sim.vehicle_profile import VehicleProfile
 
 N_GAINS = 3
@@ -85,12 +119,72 @@ RATE_BOUND_RAD_S = 1.0e2   # stopping early keeps diverging runs cheap (they cos
 
 
 @njit(cache=True)
+def _vehicle_wrench(x, thrust, tx, ty, tz, ext, rmat, dx):
+    """Rotors between the law and the rigid body (:mod:`.vehicle_plant`): the derivative of
+    the rotor states into ``dx`` for the commanded wrench (thrust [N], torque [N m]); returns
+    the wrench the rotor states produce."""
+    a0 = int(ext[EXT_ACT_START])
+    linear = ext[EXT_MODEL] > 0.5
+    kf, smin, smax, fmax = ext[EXT_KF], ext[EXT_SMIN], ext[EXT_SMAX], ext[EXT_FMAX]
+    t_out = tx_out = ty_out = tz_out = 0.0
+    # yaw gives way first where the rotors saturate (as PX4's allocator desaturates): the
+    # largest share of the yaw torque that keeps every rotor within [0, F_max]
+    share = 1.0
+    for r in range(rmat.shape[0]):
+        base = rmat[r, 0] * thrust + rmat[r, 1] * tx + rmat[r, 2] * ty
+        yaw_part = rmat[r, 3] * tz
+        if base + yaw_part > fmax and yaw_part > 0.0:
+            share = min(share, max(fmax - base, 0.0) / yaw_part)
+        elif base + yaw_part < 0.0 and yaw_part < 0.0:
+            share = min(share, max(base, 0.0) / -yaw_part)
+    for r in range(rmat.shape[0]):
+        f = rmat[r, 0] * thrust + rmat[r, 1] * tx + rmat[r, 2] * ty + share * rmat[r, 3] * tz
+        u = min(max(f / fmax, 0.0), 1.0)
+        cmd = min(max(u, smin), smax) if linear else max(smax * math.sqrt(u), smin)
+        s = x[a0 + r]
+        lag = ext[EXT_TUP] if cmd > s else ext[EXT_TDOWN]
+        dx[a0 + r] = (cmd - s) / lag
+        fr = kf * s if linear else kf * s * s
+        t_out += fr
+        tx_out -= rmat[r, 5] * fr
+        ty_out += rmat[r, 4] * fr
+        tz_out += rmat[r, 6] * fr
+    return t_out, tx_out, ty_out, tz_out
+
+
+@njit(cache=True)
+def _vehicle_derivative(x, thrust, tx, ty, tz, mass, jxx, jyy, jzz, g, ext, rmat, dx):
+    """The rigid body with the rotors' wrench and the airframe's drag (no wind)."""
+    t_r, tx_r, ty_r, tz_r = _vehicle_wrench(x, thrust, tx, ty, tz, ext, rmat, dx)
+    tx_r -= ext[EXT_DRAG_ANG] * x[10]
+    ty_r -= ext[EXT_DRAG_ANG + 1] * x[11]
+    tz_r -= ext[EXT_DRAG_ANG + 2] * x[12]
+    rot = quat_to_rotation(x[6], x[7], x[8], x[9])
+    bx = rot[0] * x[3] + rot[3] * x[4] + rot[6] * x[5]
+    by = rot[1] * x[3] + rot[4] * x[4] + rot[7] * x[5]
+    bz = rot[2] * x[3] + rot[5] * x[4] + rot[8] * x[5]
+    speed = math.sqrt(bx * bx + by * by + bz * bz)
+    fbx = -ext[EXT_DRAG_LIN] * bx - ext[EXT_DRAG_QUAD] * speed * bx
+    fby = -ext[EXT_DRAG_LIN + 1] * by - ext[EXT_DRAG_QUAD + 1] * speed * by
+    fbz = -ext[EXT_DRAG_LIN + 2] * bz - ext[EXT_DRAG_QUAD + 2] * speed * bz
+    fn = rot[0] * fbx + rot[1] * fby + rot[2] * fbz
+    fe = rot[3] * fbx + rot[4] * fby + rot[5] * fbz
+    fd = rot[6] * fbx + rot[7] * fby + rot[8] * fbz
+    rigid_body_derivative_forced(x, 0, t_r, tx_r, ty_r, tz_r, fn, fe, fd, mass, jxx, jyy, jzz,
+                                 g, dx)
+    return t_r, tx_r, ty_r, tz_r
+
+
+@njit(cache=True)
 def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
-                    r_z, r_theta, adapt, fixed_theta, work):
+                    r_z, r_theta, adapt, fixed_theta, ext, rmat, proj, kmax, work):
     """Derivative of the closed-loop state ``x`` at time ``t`` [s] into ``dx``; the signals of
     this evaluation go to ``out`` (layout OUT_*). ``plant = [m, Jxx, Jyy, Jzz, g]``;
     ``opts`` is the controller's option vector with the learning setup's entries filled in
-    (:meth:`rcac_companion.learning.setup.LearningSetup.apply`)."""
+    (:meth:`rcac_companion.learning.setup.LearningSetup.apply`). ``ext``, ``rmat``: the
+    vehicle's actuators and feedback lags (:mod:`.vehicle_plant`; zeros: the ideal model);
+    ``proj``, ``kmax``: the PX4-feasible set (:mod:`.px4_ready`), used when
+    ``ext[EXT_PROJECT]`` is set."""
     gain_scale = opts[OPT_GAIN_SCALE]
     z_is_y_minus_r = opts[OPT_Z_SIGN] > 0.0
     for i in range(6):
@@ -102,22 +196,44 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
         else:
             for j in range(3):
                 out[OUT_THETA + 3 * i + j] = fixed_theta[i, j]
-    rn, re, rd, vn, ve, vd = reference(kind, traj, t)
+    if adapt and ext[EXT_PROJECT] > 0.5:
+        pwork = np.empty((WORK_ROWS, 3))
+        project_gains(out, OUT_THETA, proj, kmax, x, offs, nf, r_theta, pwork)
+    delayed = ext[EXT_DELAYS] > 0.5
+    if delayed and ext[EXT_CMD_DELAY] > 0.0:
+        rn, re, rd, vn, ve, vd = reference(kind, traj, max(t - ext[EXT_CMD_DELAY], 0.0))
+    else:
+        rn, re, rd, vn, ve, vd = reference(kind, traj, t)
     ref = (rn, re, rd)
     ref_rate = (vn, ve, vd)
     mass, jxx, jyy, jzz, g = plant[0], plant[1], plant[2], plant[3], plant[4]
     rot = quat_to_rotation(x[6], x[7], x[8], x[9])
     roll, pitch, yaw = rotation_to_euler321(rot[0], rot[3], rot[6], rot[7], rot[8])
     rates = inner_measurements(roll, pitch, x[10], x[11], x[12], opts)
+    angles = (roll, pitch, yaw)
+    if delayed:  # the law sees lagged signals; the lags follow the true ones
+        d0 = int(ext[EXT_DELAY_START])
+        for i in range(3):
+            dx[d0 + i] = (x[i] - x[d0 + i]) / ext[EXT_D_POS]
+            dx[d0 + 3 + i] = (x[3 + i] - x[d0 + 3 + i]) / ext[EXT_D_POS]
+            dx[d0 + 6 + i] = wrap_pi(angles[i] - x[d0 + 6 + i]) / ext[EXT_D_ATT]
+            dx[d0 + 9 + i] = (rates[i] - x[d0 + 9 + i]) / ext[EXT_D_RATE]
+        pos = (x[d0], x[d0 + 1], x[d0 + 2])
+        vel = (x[d0 + 3], x[d0 + 4], x[d0 + 5])
+        angles = (x[d0 + 6], x[d0 + 7], x[d0 + 8])
+        rates = (x[d0 + 9], x[d0 + 10], x[d0 + 11])
+    else:
+        pos = (x[0], x[1], x[2])
+        vel = (x[3], x[4], x[5])
     yaw_r = yaw_ref
     if opts[OPT_YAW_STEP] != 0.0 and t >= opts[OPT_YAW_STEP_T]:
         yaw_r = yaw_ref + opts[OPT_YAW_STEP]
     use_vff = opts[OPT_VELOCITY_FF] > 0.5
     for i in range(3):
         o = OUT_THETA + 3 * i
-        e = ref[i] - x[i]
+        e = ref[i] - pos[i]
         ff = ref_rate[i] if use_vff else 0.0
-        u, e_v = ppi_loop(out[o], out[o + 1], out[o + 2], e, x[3 + i], x[INTEG + i], ff)
+        u, e_v = ppi_loop(out[o], out[o + 1], out[o + 2], e, vel[i], x[INTEG + i], ff)
         out[OUT_PHI + 3 * i] = e
         out[OUT_PHI + 3 * i + 1] = e_v
         out[OUT_PHI + 3 * i + 2] = x[INTEG + i]
@@ -133,7 +249,6 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
         fx, fy, fz, yaw_r, rot[2], rot[5], rot[8], opts[OPT_PROJECTED] > 0.5, opts[OPT_MAX_TILT]
     )
     thrust = min(thrust, opts[OPT_MAX_THRUST])
-    angles = (roll, pitch, yaw)
     wanted = (roll_d, pitch_d, yaw_r)
     for i in range(3):
         o = OUT_THETA + 9 + 3 * i
@@ -164,8 +279,17 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
                 dx[j] = 0.0
             for j in range(4):
                 out[OUT_FILT + 4 * i + j] = 0.0
-    rigid_body_derivative(x, 0, thrust, torque[0], torque[1], torque[2], mass, jxx, jyy, jzz,
-                          g, dx)
+    if ext[EXT_ACTUATORS] > 0.5:  # the rotors' wrench, not the law's, moves the body
+        t_r, tx_r, ty_r, tz_r = _vehicle_derivative(x, thrust, torque[0], torque[1],
+                                                    torque[2], mass, jxx, jyy, jzz, g, ext,
+                                                    rmat, dx)
+        out[OUT_THRUST] = t_r
+        out[OUT_TORQUE] = tx_r
+        out[OUT_TORQUE + 1] = ty_r
+        out[OUT_TORQUE + 2] = tz_r
+    else:
+        rigid_body_derivative(x, 0, thrust, torque[0], torque[1], torque[2], mass, jxx, jyy,
+                              jzz, g, dx)
 
 
 @njit(cache=True)
@@ -190,7 +314,7 @@ def _record_stage(stages, k, s, out):
 @njit(cache=True)
 def rk4_integrate(x, h, k0, nsteps, record_every, hist, row0, stages,
                   plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs, r_z, r_theta,
-                  adapt, fixed_theta):
+                  adapt, fixed_theta, ext, rmat, proj, kmax):
     """Advance ``x`` in place by ``nsteps`` classic RK4 steps of ``h`` [s], from step ``k0``
     (t = k0 h). Every ``record_every``-th step's start is written to ``hist`` from row
     ``row0`` ([t, body state, outputs]); if ``stages`` has rows, the filtered regressors of
@@ -205,7 +329,8 @@ def rk4_integrate(x, h, k0, nsteps, record_every, hist, row0, stages,
         step = k0 + k
         t = step * h
         closed_loop_rhs(t, x, k1, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
-                        r_z, r_theta, adapt, fixed_theta, work)
+                        r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         if step % record_every == 0 and row < hist.shape[0]:
             hist[row, HIST_T] = t
             for j in range(BODY_SIZE):
@@ -218,19 +343,22 @@ def rk4_integrate(x, h, k0, nsteps, record_every, hist, row0, stages,
         for j in range(n):
             xt[j] = x[j] + 0.5 * h * k1[j]
         closed_loop_rhs(t + 0.5 * h, xt, k2, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
-                        nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+                        nf, offs, r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         if keep_stages:
             _record_stage(stages, step, 1, out)
         for j in range(n):
             xt[j] = x[j] + 0.5 * h * k2[j]
         closed_loop_rhs(t + 0.5 * h, xt, k3, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
-                        nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+                        nf, offs, r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         if keep_stages:
             _record_stage(stages, step, 2, out)
         for j in range(n):
             xt[j] = x[j] + h * k3[j]
         closed_loop_rhs(t + h, xt, k4, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf,
-                        offs, r_z, r_theta, adapt, fixed_theta, work)
+                        offs, r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         if keep_stages:
             _record_stage(stages, step, 3, out)
         for j in range(n):
@@ -274,7 +402,8 @@ def _record_row(hist, row, t, x, out):
 @njit(cache=True)
 def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max, max_norm,
                      hist, row0, stages, stage_h, srow0, plant, opts, kind, traj, yaw_ref, fa,
-                     fb, fc, nf, offs, r_z, r_theta, adapt, fixed_theta):
+                     fb, fc, nf, offs, r_z, r_theta, adapt, fixed_theta, ext, rmat, proj,
+                     kmax):
     """Advance ``x`` in place from ``t`` towards ``t_end`` [s] with adaptive Dormand-Prince
     5(4) (local extrapolation, error norm as scipy's RK45: RMS of err / (atol + rtol |x|);
     with ``max_norm`` the largest of them, as MATLAB's ode45).
@@ -300,7 +429,8 @@ def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max
     row, srow, evals = row0, srow0, 0
     if fresh:
         closed_loop_rhs(t, x, k1, out1, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
-                        r_z, r_theta, adapt, fixed_theta, work)
+                        r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         evals += 1
     if row == 0:
         _record_row(hist, row, t, x, out1)
@@ -320,40 +450,46 @@ def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max
         for j in range(n):
             xt[j] = x[j] + h * DP_A21 * k1[j]
         closed_loop_rhs(t + DP_C2 * h, xt, k2, out, plant, opts, kind, traj, yaw_ref, fa, fb,
-                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         if keep_stages:
             _record_stage(stages, srow, 1, out)
         for j in range(n):
             xt[j] = x[j] + h * (DP_A31 * k1[j] + DP_A32 * k2[j])
         closed_loop_rhs(t + DP_C3 * h, xt, k3, out, plant, opts, kind, traj, yaw_ref, fa, fb,
-                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         if keep_stages:
             _record_stage(stages, srow, 2, out)
         for j in range(n):
             xt[j] = x[j] + h * (DP_A41 * k1[j] + DP_A42 * k2[j] + DP_A43 * k3[j])
         closed_loop_rhs(t + DP_C4 * h, xt, k4, out, plant, opts, kind, traj, yaw_ref, fa, fb,
-                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         if keep_stages:
             _record_stage(stages, srow, 3, out)
         for j in range(n):
             xt[j] = x[j] + h * (DP_A51 * k1[j] + DP_A52 * k2[j] + DP_A53 * k3[j]
                                 + DP_A54 * k4[j])
         closed_loop_rhs(t + DP_C5 * h, xt, k5, out, plant, opts, kind, traj, yaw_ref, fa, fb,
-                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta, work)
+                        fc, nf, offs, r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         if keep_stages:
             _record_stage(stages, srow, 4, out)
         for j in range(n):
             xt[j] = x[j] + h * (DP_A61 * k1[j] + DP_A62 * k2[j] + DP_A63 * k3[j]
                                 + DP_A64 * k4[j] + DP_A65 * k5[j])
         closed_loop_rhs(t + h, xt, k6, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf,
-                        offs, r_z, r_theta, adapt, fixed_theta, work)
+                        offs, r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         if keep_stages:
             _record_stage(stages, srow, 5, out)
         for j in range(n):
             xn[j] = x[j] + h * (DP_B1 * k1[j] + DP_B3 * k3[j] + DP_B4 * k4[j] + DP_B5 * k5[j]
                                 + DP_B6 * k6[j])
         closed_loop_rhs(t + h, xn, k7, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf,
-                        offs, r_z, r_theta, adapt, fixed_theta, work)
+                        offs, r_z, r_theta, adapt, fixed_theta,
+                        ext, rmat, proj, kmax, work)
         evals += 6
         acc = 0.0
         for j in range(n):
@@ -397,7 +533,7 @@ def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max
 # The three entry points Python calls, precompiled at install (sim.aot); the types are those
 # ClosedLoop.args() and simulate() pass.
 _LOOP_ARGS = """f8[::1], f8[::1], i8, f8[::1], f8, f8[:,:,::1], f8[:,::1], f8[:,::1], i8[::1],
-    i8[::1], f8[::1], f8[:,::1], b1, f8[:,::1]"""
+    i8[::1], f8[::1], f8[:,::1], b1, f8[:,::1], f8[::1], f8[:,::1], f8[:,::1], f8[:,:,::1]"""
 rhs_kernel = kernel(closed_loop_rhs, f"void(f8, f8[::1], f8[::1], f8[::1], {_LOOP_ARGS}, f8[::1])")
 rk4_kernel = kernel(rk4_integrate, "UniTuple(i8, 3)(f8[::1], f8, i8, i8, i8, f8[:,::1], i8, "
                     f"f8[:,:,::1], {_LOOP_ARGS})")
@@ -415,12 +551,18 @@ class ClosedLoop:
         hyperparameters: CT-RCAC settings and controller options.
         vehicle: rigid-body numbers.
         fixed_gains: (6, 3) gains to fly with adaptation off; None to learn from zero.
+        plant: the vehicle's actuators and feedback lags (:mod:`.vehicle_plant`); None: the
+            paper's ideal rigid body (bit-identical to the closed loop without them).
+        feasible: project the gain estimate onto this PX4-feasible set at every evaluation
+            (:mod:`.px4_ready`); None: the unconstrained CT-RCAC minimizer.
     """
 
     mission: Mission
     hyperparameters: Hyperparameters
     vehicle: VehicleProfile
     fixed_gains: np.ndarray | None = None
+    plant: LearningPlant | None = None
+    feasible: Px4FeasibleSet | None = None
 
     @property
     def adapt(self) -> bool:
@@ -444,23 +586,39 @@ class ClosedLoop:
         fixed = np.zeros((6, 3)) if self.fixed_gains is None else np.asarray(
             self.fixed_gains, dtype=np.float64).reshape(6, 3)
         opts = self.hyperparameters.setup.apply(self.hyperparameters.controller.as_array())
+        if self.plant is None:
+            ext, rmat = np.zeros(EXT_SIZE), np.zeros((0, RMAT_COLS))
+        else:
+            ext, rmat = self.plant.arrays(o)
+        if self.feasible is None:
+            proj, kmax = np.zeros((5, ROW_SIZE)), np.zeros((1, 1, 1))
+        else:
+            ext[EXT_PROJECT] = 1.0
+            proj, kmax = self.feasible.rows, self.feasible.kmax
         return (plant, opts, int(self.mission.kind),
                 self.mission.params, float(self.mission.yaw_rad), fa, fb, fc, orders, offs,
-                r_z, r_theta, self.adapt, fixed)
+                r_z, r_theta, self.adapt, fixed, ext, rmat, np.ascontiguousarray(proj),
+                np.ascontiguousarray(kmax))
 
     def state_size(self) -> int:
         args = self.args()
-        return int(args[9][-1] + block_size.py_func(N_GAINS, int(args[8][-1])))
+        extra = 0 if self.plant is None else self.plant.extra_states()
+        return int(args[9][-1] + block_size.py_func(N_GAINS, int(args[8][-1]))) + extra
 
     def initial_state(self) -> np.ndarray:
         """At rest at the origin, integrators and CT-RCAC data empty; level unless the
-        hyperparameters' ``[setup]`` gives an initial attitude."""
+        hyperparameters' ``[setup]`` gives an initial attitude; rotors (with a vehicle plant)
+        at hover, feedback lags at the start's values."""
         x = np.zeros(self.state_size())
         setup = self.hyperparameters.setup
         if setup.initial_euler_deg == (0.0, 0.0, 0.0):
             x[6] = 1.0
         else:
             x[6:10] = setup.initial_quaternion()
+        if self.plant is not None:
+            n = self.plant.extra_states()
+            euler0 = tuple(math.radians(a) for a in setup.initial_euler_deg)
+            x[x.size - n:] = self.plant.initial_extra(euler0)
         return x
 
     def rhs(self) -> Callable[[float, np.ndarray], np.ndarray]:
@@ -858,8 +1016,14 @@ def learn_gains(
     step_s: float = 0.01,
     progress: Callable[[float], None] | None = None,
     integrator: str = "dopri5",
+    plant: LearningPlant | None = None,
+    feasible: Px4FeasibleSet | None = None,
 ):
     """One learning run from zero gains; returns ``(run, gain_set)``.
+
+    ``plant`` adds the vehicle's actuators and feedback lags (:mod:`.vehicle_plant`),
+    ``feasible`` projects the gain estimate onto PX4's feasible set (:mod:`.px4_ready`);
+    without either the run is the paper's ideal one, bit for bit.
 
     The gain set carries the provenance a gains file needs (mission, duration, step,
     hyperparameters and their reading, vehicle, controller options, software version).
@@ -873,13 +1037,23 @@ def learn_gains(
     from rcac_companion.gains import GainSet
 
     duration = mission.duration_s if duration_s is None else duration_s
-    run = require_ok(simulate(ClosedLoop(mission, hyperparameters, vehicle), duration, step_s,
-                              integrator=integrator, progress=progress))
+    loop = ClosedLoop(mission, hyperparameters, vehicle, plant=plant, feasible=feasible)
+    run = require_ok(simulate(loop, duration, step_s, integrator=integrator, progress=progress))
     rms = run.rms_last(RMS_WINDOW_S)
+    method = "CT-RCAC, one run from zero gains, ideal 12-dof model"
+    if plant is not None:
+        parts = ["the vehicle's rotors (lag, thrust curve, saturation) and drag"
+                 if plant.actuators else "rigid body"]
+        if plant.delays is not None:
+            parts.append(f"feedback lags of the {plant.delays.source or 'given'} environment")
+        method = f"CT-RCAC, one run from zero gains, 12-dof model with {' and '.join(parts)}"
+    if feasible is not None:
+        method += ("; gain estimate projected onto PX4's feasible set at every evaluation "
+                   "(--px4-ready)")
     provenance = {
         "software": f"rcac-companion {__version__}",
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        "method": "CT-RCAC, one run from zero gains, ideal 12-dof model",
+        "method": method,
         "integrator": _integrator_provenance(integrator, run.step_s, duration),
         "duration_s": duration,
         "randomness": "none: the learning run is deterministic",
@@ -887,5 +1061,20 @@ def learn_gains(
         "vehicle": vehicle.as_dict(),
         "hyperparameters": hyperparameters.as_dict(),
     }
+    if plant is not None:
+        provenance["learning_plant"] = plant.as_dict()
+    if feasible is not None:
+        provenance["px4_ready"] = _toml_safe(feasible.as_dict())
     final_errors = {f"rms_last_{RMS_WINDOW_S:g}s": rms}
     return run, GainSet(run.gains, provenance, final_errors)
+
+
+def _toml_safe(value):
+    """inf (an unbounded PX4 range) as the string "inf": gains files are TOML and JSON."""
+    if isinstance(value, dict):
+        return {k: _toml_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_toml_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value

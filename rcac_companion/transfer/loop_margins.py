@@ -178,3 +178,45 @@ def enforce_phase_margin(values: dict[str, float], vehicle, environment,
                      f"{after.attitude_phase_margin_deg:.0f} deg)")
         out[k_name] = lo
     return out, notes
+
+
+def attitude_gain_limits(axis: str, vehicle, environment, rate_p: np.ndarray,
+                         rate_i: np.ndarray, min_phase_margin_deg: float = 45.0,
+                         rate_d: float = 0.0, freq_hz: np.ndarray | None = None) -> np.ndarray:
+    """The largest attitude P [1/s] (MC_ROLL_P, MC_PITCH_P, MC_YAW_P) whose attitude loop has
+    ``min_phase_margin_deg`` of phase margin, on the grid ``rate_p`` x ``rate_i`` of the
+    axis's rate P and I (PX4 units, MC_*RATE_K = 1, rate D ``rate_d``), on ``vehicle`` in
+    ``environment``: shape (len(rate_p), len(rate_i)); inf where no P is limited.
+
+    The model is :func:`axis_margins`'s, on its frequency grid. With the attitude loop
+    ``L = K G(s)``, G = T_rate / s e^{-s d}, the phase margin is at least the asked one for
+    every K up to ``1 / |G(j w_pm)|``, w_pm the first frequency where G's phase falls to
+    ``-(180 - margin)`` deg: below w_pm the phase is above that, so a first gain crossover
+    there has more margin, and at w_pm the loop gain is at most 1. (That is what
+    :func:`enforce_phase_margin`'s bisection finds, to its 0.5 %.)"""
+    i = AXES.index(axis)
+    r = vehicle.rotors
+    inertia = vehicle.inertia_kg_m2[i]
+    damping = vehicle.drag.angular_nm_per_rad_s[i]
+    tau_unit = r.torque_per_unit_nm()[i]
+    t_motor = 0.5 * (r.time_constant_up_s + r.time_constant_down_s)
+    sens = environment.sensors
+    f = np.geomspace(0.01, 0.45 * environment.rate_loop_hz, 4000) if freq_hz is None else freq_hz
+    s = 2j * math.pi * f
+    d = sens.delay_s
+    d_rate = d + 0.5 / environment.rate_loop_hz
+    d_att = d + 0.5 / environment.attitude_loop_hz
+    plant = tau_unit / ((t_motor * s + 1.0) * (inertia * s + damping))
+    gyro = _butterworth2(s, sens.gyro_cutoff_hz) * np.exp(-s * d_rate)
+    p = np.asarray(rate_p, dtype=float)[:, None, None]
+    ki = np.asarray(rate_i, dtype=float)[None, :, None]
+    pi_term = p + ki / s
+    rate_loop = (pi_term + rate_d * s) * plant * gyro
+    g = pi_term * plant / (1.0 + rate_loop) / s * np.exp(-s * d_att)
+    phase = np.unwrap(np.angle(g), axis=-1)
+    limit = -math.pi + math.radians(min_phase_margin_deg)
+    below = phase <= limit
+    first = np.argmax(below, axis=-1)
+    found = below.any(axis=-1)
+    mag = np.take_along_axis(np.abs(g), first[..., None], axis=-1)[..., 0]
+    return np.where(found, 1.0 / np.maximum(mag, 1e-300), np.inf)

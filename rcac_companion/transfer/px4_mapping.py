@@ -398,3 +398,167 @@ def read_qgc_params_typed(path) -> tuple[dict[str, float], dict[str, str]]:
 def read_qgc_params(path) -> dict[str, float]:
     """Read a QGroundControl ``.params`` file back (comments skipped)."""
     return read_qgc_params_typed(path)[0]
+
+
+PM_TABLE_SLACK_DEG = 1.0
+"""The learning's margin tables hold this much more phase margin than the mapping's margin
+step asks for, so that the table's grid and interpolation never leave a loop just under it."""
+PM_GRID = (24, 12)
+"""Points of the margin tables: rate P (log-spaced over PX4's range) x rate I (linear)."""
+
+
+def px4_feasible_set(vehicle: VehicleProfile, environments=None,
+                     min_phase_margin_deg: float = DEFAULT_PHASE_MARGIN_DEG):
+    """The PX4-feasible set of the 18 gains on ``vehicle`` for ``learn --px4-ready``
+    (:class:`rcac_companion.learning.px4_ready.Px4FeasibleSet`): PX4's ranges of the 15
+    mapped values through the matched mapping, the sign of every integral gain (PX4's
+    ranges hold no negative one), and, for roll and pitch, the attitude loops' phase margin
+    on the vehicle with its motor lag in every one of ``environments`` (name -> environment;
+    default: the target's default, as ``fly`` enforces it), as :func:`with_phase_margin`
+    enforces it (0: no margin).
+
+    Raises:
+        RcacError: the vehicle has no rotors (no torque per unit, no motor lag), or PX4's
+            ranges leave a loop no feasible gain (one line naming the loop).
+    """
+    from rcac_companion.learning import px4_ready as pr
+    from rcac_companion.transfer.loop_margins import attitude_gain_limits
+    from sim.environment import TargetEnvironment
+
+    if vehicle.rotors is None:
+        raise RcacError(f"vehicle {vehicle.name!r} has no actuator dynamics (no [rotors] "
+                        "table): --px4-ready needs its torque per PX4 unit and motor lag")
+    if environments is None:
+        environments = {"default": TargetEnvironment()}
+    rows = np.zeros((5, pr.ROW_SIZE))
+    tables = []
+    notes = []
+    for r, (names, unit, pair) in enumerate(zip(_PAIRS, _units(vehicle), pr.PAIRS)):
+        pk, pp, pi = (PX4_PARAMETERS[n] for n in names)
+        row = rows[r]
+        inset = 1.0 + pr.INSET
+        row[pr.R_K0] = pk.minimum * inset
+        row[pr.R_K1] = pk.maximum / inset
+        p0 = pp.minimum if pp.minimum > 0.0 else 1e-6 * pp.maximum
+        row[pr.R_P0] = unit * p0 * inset
+        row[pr.R_P1] = unit * pp.maximum / inset
+        row[pr.R_I0] = unit * pi.minimum * inset
+        row[pr.R_I1] = math.inf if pi.maximum is None else unit * pi.maximum / inset
+        row[pr.R_UNIT] = unit
+        row[pr.R_TABLE] = -1.0
+        if pair in ("roll", "pitch") and min_phase_margin_deg > 0.0:
+            gp = np.geomspace(row[pr.R_P0] / unit, row[pr.R_P1] / unit, PM_GRID[0])
+            i_hi = row[pr.R_K1] * pr.image_factor.py_func(row[pr.R_P1]) / unit
+            if math.isfinite(row[pr.R_I1]):
+                i_hi = min(i_hi, row[pr.R_I1] / unit)
+            i_hi = max(i_hi, 1e-9)
+            gi = np.linspace(0.0, i_hi, PM_GRID[1])
+            d_min = PX4_PARAMETERS[names[1].removesuffix("_P") + "_D"].minimum
+            table = np.full((PM_GRID[0], PM_GRID[1]), np.inf)
+            for env in environments.values():
+                table = np.minimum(table, attitude_gain_limits(
+                    pair, vehicle, env, gp, gi, min_phase_margin_deg + PM_TABLE_SLACK_DEG,
+                    rate_d=d_min))
+            row[pr.R_TABLE] = len(tables)
+            row[pr.R_GP0], row[pr.R_GP1], row[pr.R_GI1] = gp[0], gp[-1], i_hi
+            tables.append(table)
+    kmax = np.ascontiguousarray(np.array(tables) if tables else np.zeros((1, 1, 1)))
+    # an anchor per loop: a feasible point of the largest damping, K midway up its range
+    lo, hi = 1.0 + 2.0 * pr.INSET, 1.0 - 2.0 * pr.INSET
+    for r, (names, pair) in enumerate(zip(_PAIRS, pr.PAIRS)):
+        row = rows[r]
+        best = None
+        for p in np.geomspace(row[pr.R_P1] * hi, row[pr.R_P0] * lo, 48):
+            g = pr.image_factor.py_func(p) * (1.0 - 3.0 * pr.INSET)
+            i = row[pr.R_I0] * lo
+            k_up = min(row[pr.R_K1], pr.margin_limit.py_func(row, kmax, p, i)) * hi
+            k = max(row[pr.R_K0] * lo, i / g if g > 0 else math.inf)
+            k = max(k, min(k_up, 0.5 * (row[pr.R_K0] + row[pr.R_K1])))
+            if k <= k_up and pr.feasible_px4.py_func(row, kmax, k, p, i):
+                best = (k, p, i)
+                break
+        if best is None:
+            raise RcacError(
+                f"--px4-ready: PX4's ranges leave the {pair} loop no feasible gain on "
+                f"{vehicle.name} ({names[0]} in [{PX4_PARAMETERS[names[0]].minimum}, "
+                f"{PX4_PARAMETERS[names[0]].maximum}], {names[1]} in "
+                f"[{PX4_PARAMETERS[names[1]].minimum}, {PX4_PARAMETERS[names[1]].maximum}], "
+                f"{names[2]} >= {PX4_PARAMETERS[names[2]].minimum}"
+                + (f", a {min_phase_margin_deg:g} deg attitude phase margin"
+                   if row[pr.R_TABLE] >= 0 else "") + ")")
+        row[pr.R_AK], row[pr.R_AP], row[pr.R_AI] = best
+    notes.append("matched mapping; ranges of PX4 " + "v1.15 (sim.px4_parameters), taken "
+                 f"{pr.INSET:g} inside; attitude phase margin {min_phase_margin_deg:g} deg "
+                 f"(+{PM_TABLE_SLACK_DEG:g}) in {', '.join(environments)}")
+    return pr.Px4FeasibleSet(rows, kmax, vehicle.name, min_phase_margin_deg,
+                             tuple(environments), tuple(notes))
+
+
+def learning_setup(hp, vehicle, plant_kind: str = "vehicle", environment: str | None = None,
+                   px4_ready: bool = False, min_phase_margin_deg: float = 45.0):
+    """``(hyperparameters, plant, feasible set)`` of learn's options: the ideal model for a
+    profile without rotors (``plant`` None), the vehicle's actuators, limits and the
+    environment's lags for one with them, and for ``px4_ready`` the PX4-feasible set whose
+    margin holds in the default environment (as ``fly`` checks it) and in ``environment``.
+    A mode that needs actuator dynamics the profile lacks is one line (RcacError)."""
+    from rcac_companion.learning.vehicle_plant import (
+        LearningPlant,
+        delays_of,
+        with_vehicle_limits,
+    )
+
+    has_rotors = vehicle.rotors is not None
+    needs = [flag for flag, on in (("--px4-ready", px4_ready),
+                                   (f"--environment {environment}", environment is not None))
+             if on]
+    if needs and not has_rotors:
+        raise RcacError(f"vehicle {vehicle.name!r} has no actuator dynamics (no [rotors] "
+                        f"table: motor time constant, thrust curve, saturation), which "
+                        f"{' and '.join(needs)} need: give --vehicle x500, sih-quadx or your "
+                        "own profile (rcac-companion identify)")
+    if px4_ready and plant_kind != "vehicle":
+        raise RcacError("--px4-ready learns on the vehicle: it cannot be combined with "
+                        "--plant ideal")
+    delays = None
+    envs = {}
+    if environment is not None:
+        env = environment_named(environment)
+        delays = delays_of(env, environment)
+        envs[environment] = env
+    if not has_rotors or (plant_kind == "ideal" and delays is None):
+        return hp, None, None
+    plant = LearningPlant(vehicle, actuators=plant_kind == "vehicle", delays=delays)
+    if plant.actuators:
+        hp = with_vehicle_limits(hp, vehicle)
+    feasible = None
+    if px4_ready:
+        feasible = px4_feasible_set(vehicle, {"default": environment_named("default")} | envs,
+                                    min_phase_margin_deg)
+    return hp, plant, feasible
+
+
+def px4_ready_check(gains, vehicle, feasible, environment: str | None) -> dict:
+    """What the mapping, as ``fly`` and ``validate`` apply it, still changes in a --px4-ready
+    run's gains (goal: nothing): values out of range, and the margin step in the default and
+    the given environment."""
+    changed: list[str] = []
+    try:
+        mapped = gains_to_px4(gains, vehicle)
+    except ParameterRangeError as exc:
+        return {"in_feasible_set": feasible.contains(gains), "changed": [str(exc)]}
+    for name in dict.fromkeys(["default", environment or "default"]):
+        after = with_phase_margin(mapped, vehicle, environment_named(name),
+                                  feasible.min_phase_margin_deg)
+        changed += [f"{n} ({name} environment margin step): {mapped.values[n]:.6g} -> "
+                    f"{after.values[n]:.6g}" for n in after.margin_limited]
+    return {"in_feasible_set": feasible.contains(gains), "changed": changed,
+            "parameters": mapped.values}
+
+
+def environment_named(name: str):
+    """A named target environment (:data:`sim.environment.ENVIRONMENTS`); one line if unknown."""
+    from sim.environment import ENVIRONMENTS
+
+    if name not in ENVIRONMENTS:
+        raise RcacError(f"unknown environment {name!r}; choices: {', '.join(ENVIRONMENTS)}")
+    return ENVIRONMENTS[name]

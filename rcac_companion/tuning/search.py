@@ -26,6 +26,14 @@ Objectives (lower is better; a failed run scores ``inf`` with its reason, never 
 - ``combined``: the larger of the source score and the transfer ratio / 1.3; a score <= 1
   meets the learning thresholds *and* transfers as PX4 parameters within 1.3x of the
   baseline.
+- ``predicted-px4``: ``validate``'s prediction of the real flight: each mission is learned
+  on the task's vehicle (its actuators, and the feedback lags of the task's environment,
+  ``px4-gps`` by default; in the PX4-feasible set with ``px4_ready``), mapped as ``fly``
+  applies it (matched, clamped where needed, the attitude margin step) and flown on the same
+  mission in the target plant with that vehicle and environment (60 s, seed 0); the score is
+  the worst, over the missions, of its horizontal RMS after 10 s over the PX4 baseline's on
+  the same flight. A point whose mapping must clamp, reverse or lower a value is recorded
+  with the count (``mapping_changes``).
 
 Points are evaluated in chunks on an executor (serial, worker processes, or a Dask
 cluster's Client); each result is appended to ``results.jsonl`` as it arrives, keyed by
@@ -57,7 +65,7 @@ from sim.toml_fields import REQUIRED, Fields, read_toml
 FIELDS = ("r_theta", "r_z", "pole_scale")
 SCALES = ("log", "linear")
 METHODS = ("grid", "random", "de")
-OBJECTIVES = ("source", "transfer", "combined")
+OBJECTIVES = ("source", "transfer", "combined", "predicted-px4")
 TRANSFER_TARGET = 1.3  # learned_px4 within 1.3x of the PX4 baseline's horizontal RMS
 THRESHOLDS = {"waypoint": {"x": 0.05, "y": 0.05, "z": 0.05}}
 DEFAULT_THRESHOLD = {"x": 0.10, "y": 0.10, "z": 0.10, "yaw": 0.05}
@@ -209,6 +217,9 @@ class Task:
     missions: tuple[str, ...]
     objective: str
     duration_s: float = 100.0
+    vehicle: str = "paper"
+    environment: str = "px4-gps"
+    px4_ready: bool = False
 
 
 _CACHE: dict = {}
@@ -257,6 +268,8 @@ def evaluate_point(task: Task, values: dict[str, float]) -> dict:
 
     started = time.perf_counter()
     out: dict = {"values": values, "score": FAILED, "status": "ok", "reason": "", "rms": {}}
+    if task.objective == "predicted-px4":
+        return _evaluate_predicted(task, values, out, started)
     try:
         hp = _space(task).hyperparameters(values)
         worst = 0.0
@@ -313,6 +326,86 @@ def _transfer_score(gains: np.ndarray, mission_name: str) -> float:
     if not run.stable:
         raise _Failed(f"{mission_name}: learned gains in the target: {run.message}")
     return run.metrics()["horizontal"] / _baseline_rms("helix")
+
+
+def _vehicle_setup(task: Task):
+    key = ("vehicle", task.vehicle, task.environment, task.px4_ready)
+    if key not in _CACHE:
+        from rcac_companion.transfer.px4_mapping import environment_named, learning_setup
+        from sim.vehicles import get_vehicle
+
+        vehicle = get_vehicle(task.vehicle)
+        probe = _space(task).base
+        _, plant, feasible = learning_setup(probe, vehicle, "vehicle", task.environment,
+                                            task.px4_ready)
+        _CACHE[key] = (vehicle, plant, feasible, environment_named(task.environment))
+    return _CACHE[key]
+
+
+def predicted_px4(gains: np.ndarray, vehicle, environment, mission_name: str,
+                  duration_s: float = 60.0, seeds: int = 1) -> dict:
+    """``validate``'s prediction of learned gains flown by PX4: the mapping as ``fly`` applies
+    it (matched, clamped where needed, the attitude margin step in ``environment``), flown on
+    ``mission_name`` in the target plant with ``vehicle`` and ``environment`` against the
+    PX4 baseline on the same seeds. Returns the mean horizontal RMS after 10 s of both
+    [m], their ratio, and the names the mapping changed (``clamped``: out of range or sign
+    reversed, ``margin``: lowered by the margin step); learned ``None`` if unstable."""
+    from rcac_companion.gains import GainSet
+    from rcac_companion.transfer.target import TargetScenario, fly_target
+    from rcac_companion.transfer.validate import build_controllers
+
+    sc = TargetScenario(_mission(mission_name), vehicle, environment, duration_s=duration_s)
+    controllers, mapped = build_controllers(sc, GainSet(np.asarray(gains, dtype=float), {}, {}))
+    out: dict = {"clamped": list(mapped.clamped), "margin": list(mapped.margin_limited),
+                 "unstable": []}
+    for label in ("baseline", "learned_px4"):
+        rms = []
+        for seed in range(seeds):
+            run = fly_target(sc, controllers[label], seed)
+            if not run.stable:
+                out["unstable"].append(f"{label} seed {seed}: {run.message}")
+                break
+            rms.append(run.metrics()["horizontal"])
+        out[f"{label.split('_')[0]}_m"] = float(np.mean(rms)) if len(rms) == seeds else None
+    b, m = out.pop("baseline_m"), out.pop("learned_m")
+    out["baseline_m"], out["learned_m"] = b, m
+    out["ratio"] = (m / b) if (m is not None and b) else None
+    return out
+
+
+def _evaluate_predicted(task: Task, values: dict[str, float], out: dict,
+                        started: float) -> dict:
+    from rcac_companion.learning.learn import ClosedLoop, simulate
+
+    try:
+        vehicle, plant, feasible, env = _vehicle_setup(task)
+        hp = _space(task).hyperparameters(values)
+        if plant is not None and plant.actuators:
+            from rcac_companion.learning.vehicle_plant import with_vehicle_limits
+
+            hp = with_vehicle_limits(hp, vehicle)
+        worst, changes = 0.0, 0
+        for name in task.missions:
+            run = simulate(ClosedLoop(_mission(name), hp, vehicle, plant=plant,
+                                      feasible=feasible), task.duration_s, chunks=1)
+            if run.status != "ok" or not np.all(np.isfinite(run.gains)):
+                raise _Failed(f"{name}: learning {run.message or 'ended with non-finite gains'}")
+            out["rms"][name] = run.rms_last(20.0)
+            pred = predicted_px4(run.gains, vehicle, env, name)
+            if pred["ratio"] is None:
+                raise _Failed(f"{name}: learned gains as PX4 parameters: "
+                              + "; ".join(pred["unstable"] or ["baseline unstable"]))
+            out.setdefault("predicted", {})[name] = pred
+            changes += len(pred["clamped"]) + len(pred["margin"])
+            worst = max(worst, pred["ratio"])
+        out["score"] = float(worst)
+        out["mapping_changes"] = changes
+    except _Failed as exc:
+        out["status"], out["reason"] = "failed", str(exc)
+    except Exception as exc:  # a bad point must not stop the search
+        out["status"], out["reason"] = "failed", f"{type(exc).__name__}: {exc}"
+    out["seconds"] = time.perf_counter() - started
+    return out
 
 
 def evaluate_chunk(task: Task, chunk: Sequence[dict[str, float]]) -> list[dict]:
@@ -486,8 +579,11 @@ def run_points(task: Task, points: list[dict], executor: Executor, results_file:
 
 def search(space_path: str, missions: Sequence[str], method: str, budget: int | None,
            objective: str, executor: Executor, out_dir: Path, resume: bool = False,
-           seed: int = 0, progress=None, chunk_size: int = 8) -> SearchResult:
-    """Run a search; results stream to ``out_dir/results.jsonl``."""
+           seed: int = 0, progress=None, chunk_size: int = 8, vehicle: str = "paper",
+           environment: str = "px4-gps", px4_ready: bool = False) -> SearchResult:
+    """Run a search; results stream to ``out_dir/results.jsonl``. ``vehicle``,
+    ``environment`` and ``px4_ready`` are the ``predicted-px4`` objective's (see the module
+    docstring)."""
     if method not in METHODS:
         raise RcacError(f"unknown method {method!r}; choices: {', '.join(METHODS)}")
     if objective not in OBJECTIVES:
@@ -501,9 +597,14 @@ def search(space_path: str, missions: Sequence[str], method: str, budget: int | 
     if method == "grid" and budget is None and size > MAX_GRID:
         raise RcacError(f"the grid of {space_path} has {size:g} points, more than {MAX_GRID}: "
                         "give a budget (--budget N searches its first N) or fewer points")
-    task = Task(str(space_path), tuple(missions), objective)
+    task = Task(str(space_path), tuple(missions), objective, vehicle=vehicle,
+                environment=environment, px4_ready=px4_ready)
+    if objective == "predicted-px4":
+        _vehicle_setup(task)  # a bad vehicle or set fails here, once, with its own line
     fresh = not (Path(out_dir) / "results.jsonl").exists()
-    _check_identity(Path(out_dir), space_path, missions, objective, resume)
+    extra = ({"vehicle": vehicle, "environment": environment, "px4_ready": px4_ready}
+             if objective == "predicted-px4" else {})
+    _check_identity(Path(out_dir), space_path, missions, objective, resume, extra)
     results_file = ResultsFile(Path(out_dir) / "results.jsonl", resume)
     started = time.perf_counter()
     try:
@@ -532,7 +633,7 @@ def search(space_path: str, missions: Sequence[str], method: str, budget: int | 
 
 
 def _check_identity(out_dir: Path, space_path: str, missions, objective: str,
-                    resume: bool) -> None:
+                    resume: bool, extra: dict | None = None) -> None:
     """Results are reusable only by the same search: same space file content, missions and
     objective (``search.json`` beside ``results.jsonl`` records them)."""
     import hashlib
@@ -541,7 +642,7 @@ def _check_identity(out_dir: Path, space_path: str, missions, objective: str,
         "space_sha256": hashlib.sha256(Path(space_path).read_bytes()).hexdigest(),
         "missions": list(missions),
         "objective": objective,
-    }
+    } | (extra or {})
     path = out_dir / "search.json"
     if resume and (out_dir / "results.jsonl").exists() and not path.exists():
         raise RcacError(f"{out_dir} has results but no search.json: cannot tell which search "
