@@ -113,6 +113,7 @@ HIST_T, HIST_X, HIST_OUT = 0, 1, 1 + BODY_SIZE
 HIST_SIZE = 1 + BODY_SIZE + OUT_SIZE
 STAGE_SIZE = 30      # per loop: Phi_f (3), u_f, z
 
+WORK_SIZE = N_GAINS * N_GAINS + 3 * WORK_ROWS  # scratch: the Cholesky factor, the projection
 STATUS_OK, STATUS_NONFINITE, STATUS_OUT_OF_BOUNDS = 0, 1, 2
 POSITION_BOUND_M = 1.0e3   # a learning run this far off, or spinning this fast, is lost:
 RATE_BOUND_RAD_S = 1.0e2   # stopping early keeps diverging runs cheap (they cost most in tune)
@@ -197,8 +198,9 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
             for j in range(3):
                 out[OUT_THETA + 3 * i + j] = fixed_theta[i, j]
     if adapt and ext[EXT_PROJECT] > 0.5:
-        pwork = np.empty((WORK_ROWS, 3))
-        project_gains(out, OUT_THETA, proj, kmax, x, offs, nf, r_theta, pwork)
+        project_gains(out, OUT_THETA, proj, kmax, x, offs, nf, r_theta,
+                      work[N_GAINS * N_GAINS:N_GAINS * N_GAINS + 3 * WORK_ROWS].reshape(
+                          (WORK_ROWS, 3)))
     delayed = ext[EXT_DELAYS] > 0.5
     if delayed and ext[EXT_CMD_DELAY] > 0.0:
         rn, re, rd, vn, ve, vd = reference(kind, traj, max(t - ext[EXT_CMD_DELAY], 0.0))
@@ -322,7 +324,7 @@ def rk4_integrate(x, h, k0, nsteps, record_every, hist, row0, stages,
     n = x.size
     k1, k2, k3, k4, xt = (np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n))
     out = np.empty(OUT_SIZE)
-    work = np.empty(N_GAINS * N_GAINS)
+    work = np.empty(WORK_SIZE)
     keep_stages = stages.shape[0] > 0
     row = row0
     for k in range(nsteps):
@@ -424,7 +426,7 @@ def dopri5_integrate(x, t, t_end, t_pause, h, k1, out1, fresh, rtol, atol, h_max
                               np.empty(n), np.empty(n))
     xt, xn = np.empty(n), np.empty(n)
     out = np.empty(OUT_SIZE)
-    work = np.empty(N_GAINS * N_GAINS)
+    work = np.empty(WORK_SIZE)
     keep_stages = stages.shape[0] > 0
     row, srow, evals = row0, srow0, 0
     if fresh:
@@ -625,7 +627,7 @@ class ClosedLoop:
         """A Python ``f(t, x) -> dx/dt`` of the same compiled law, for scipy integrators."""
         args = self.args()
         out = np.empty(OUT_SIZE)
-        work = np.empty(N_GAINS * N_GAINS)
+        work = np.empty(WORK_SIZE)
 
         def f(t: float, x: np.ndarray) -> np.ndarray:
             dx = np.empty_like(x)
@@ -638,7 +640,7 @@ class ClosedLoop:
         """The output vector (layout OUT_*) at one state."""
         dx = np.empty_like(x)
         out = np.empty(OUT_SIZE)
-        rhs_kernel(float(t), x, dx, out, *self.args(), np.empty(N_GAINS * N_GAINS))
+        rhs_kernel(float(t), x, dx, out, *self.args(), np.empty(WORK_SIZE))
         return out
 
 

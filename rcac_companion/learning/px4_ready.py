@@ -16,8 +16,8 @@ The feasible set F of one loop is, in those coordinates,
 the second line being the image of the law's gains under the mapping (for larger I no
 ``(k_p1, k_p2, k_i)`` has that PX4 equivalent), the third the attitude phase margin on the
 vehicle with its motor lag (a table that
-:func:`rcac_companion.transfer.loop_margins.attitude_gain_limits` builds, read conservatively:
-the smallest of the four table points around (P, I)).
+:func:`rcac_companion.transfer.loop_margins.attitude_gain_limits` builds, interpolated
+bilinearly in log K and taken 3 % lower).
 Bounds are taken 1e-6 inside PX4's (the margin limit too), so that the mapped values lie
 inside in floating point, float32 included (PX4 stores float32).
 
@@ -52,6 +52,9 @@ R_GP0, R_GP1 = 8, 9   # the table's PX4 rate-P grid, log-spaced from GP0 to GP1
 R_GI1 = 10        # the table's PX4 rate-I grid, linear from 0 to GI1
 R_AK, R_AP, R_AI = 11, 12, 13   # the anchor (K, P, I) (physical)
 ROW_SIZE = 14
+MARGIN_SAFETY = 0.97
+"""The margin tables' interpolated limit is taken 3 % lower (with the tables' extra degree of
+margin, the mapping's margin step then finds nothing to lower)."""
 INSET = 1e-6      # bounds taken this far (relative) inside PX4's (and the margin limit)
 
 
@@ -64,8 +67,10 @@ def image_factor(p):
 
 @njit(cache=True)
 def margin_limit(row, kmax, p, i):
-    """K_pm(P, I) of a row's table (inf without one): the smallest of the four grid points
-    around (P, I), physical P and I converted to PX4 units with the row's unit."""
+    """K_pm(P, I) of a row's table of log K_pm (``kmax``; inf without one): bilinear in
+    log K_pm over the grid (a continuous limit, so that the projected law stays continuous
+    for the integrator), times
+    MARGIN_SAFETY; physical P and I converted to PX4 units with the row's unit."""
     tab = int(row[R_TABLE])
     if tab < 0:
         return math.inf
@@ -77,11 +82,12 @@ def margin_limit(row, kmax, p, i):
     fi = ii / row[R_GI1] * (n_i - 1)
     fp = min(max(fp, 0.0), n_p - 1.0)
     fi = min(max(fi, 0.0), n_i - 1.0)
-    j0 = int(math.floor(fp))
-    k0 = int(math.floor(fi))
-    j1 = min(j0 + 1, n_p - 1)
-    k1 = min(k0 + 1, n_i - 1)
-    return min(kmax[tab, j0, k0], kmax[tab, j0, k1], kmax[tab, j1, k0], kmax[tab, j1, k1])
+    j0 = min(int(math.floor(fp)), n_p - 2)
+    k0 = min(int(math.floor(fi)), n_i - 2)
+    u, v = fp - j0, fi - k0
+    lk = ((1.0 - u) * (1.0 - v) * kmax[tab, j0, k0] + (1.0 - u) * v * kmax[tab, j0, k0 + 1]
+          + u * (1.0 - v) * kmax[tab, j0 + 1, k0] + u * v * kmax[tab, j0 + 1, k0 + 1])
+    return MARGIN_SAFETY * math.exp(lk)
 
 
 @njit(cache=True)
@@ -347,6 +353,12 @@ def project_gains(theta, off, rows, kmax, x, offs, nf, r_theta, work):
             theta[off + 3 * j + c] = th[c]
     for r in range(1, 5):
         o = off + 3 * (r + 1)
+        kp1, kp2, ki = theta[o], theta[o + 1], theta[o + 2]
+        if kp2 > 0.0 and kp1 * (1.0 + kp2) + ki > 0.0:  # in F already: nothing to do
+            k, i = forward_px4(kp1, kp2, ki, kp2)
+            a = kp1 * (1.0 + kp2) + ki
+            if a * a - 4.0 * kp2 * ki * kp1 >= 0.0 and feasible_px4(rows[r], kmax, k, kp2, i):
+                continue
         if have:
             _metric(x, offs[r + 1], nf[r + 1], r_theta[r + 1], ax)
         else:
@@ -370,7 +382,8 @@ class Px4FeasibleSet:
 
     Attributes:
         rows: (5, ROW_SIZE) bounds per PX4 pair (module docstring), in PAIRS order.
-        kmax: (tables, n_P, n_I) attitude-P limits of the phase margin [1/s].
+        kmax: (tables, n_P, n_I) natural logs of the attitude-P limits of the phase margin
+            [ln(1/s)].
         vehicle: the profile's name; min_phase_margin_deg: the margin the tables hold.
         environments: the environments whose margin the tables hold (the smallest limit).
         notes: how the set was built, for the gains file.

@@ -462,7 +462,7 @@ def px4_feasible_set(vehicle: VehicleProfile, environments=None,
             row[pr.R_TABLE] = len(tables)
             row[pr.R_GP0], row[pr.R_GP1], row[pr.R_GI1] = gp[0], gp[-1], i_hi
             tables.append(table)
-    kmax = np.ascontiguousarray(np.array(tables) if tables else np.zeros((1, 1, 1)))
+    kmax = np.ascontiguousarray(np.log(np.array(tables)) if tables else np.zeros((1, 1, 1)))
     # an anchor per loop: a feasible point of the largest damping, K midway up its range
     lo, hi = 1.0 + 2.0 * pr.INSET, 1.0 - 2.0 * pr.INSET
     for r, (names, pair) in enumerate(zip(_PAIRS, pr.PAIRS)):
