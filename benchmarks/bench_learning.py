@@ -10,6 +10,16 @@ Measures, on this machine, within one invocation (compare ratios, the machine is
 4. cost against run length with the default integrator.
 
     python benchmarks/bench_learning.py [--repeat N] [--json]
+
+With ``--px4`` instead: the table of docs/learning.md "What PX4 flies" (issue 19): for x500
+and sih-quadx, helix and waypoint, learned on the paper's ideal model, on the vehicle
+(``learn --vehicle V --environment px4-gps``) and PX4-ready (``... --px4-ready``): the values
+the mapping clamps, reverses or lowers for the margin as ``fly`` and ``validate`` apply it,
+``validate --vehicle V --environment px4-gps``'s horizontal RMS of learned and baseline
+(seeds 0-2; scored on the estimate as a real flight's log is, and on the truth as
+``validate`` prints it), and the learning run's warm wall time (median of N).
+
+    python benchmarks/bench_learning.py --px4 [--repeat N] [--hyperparameters H] [--json]
 """
 
 from __future__ import annotations
@@ -91,11 +101,75 @@ def label(integrator: str, kw: dict) -> str:
     return f"dopri5 rtol {kw['rtol']:.0e}"
 
 
+def px4_table(repeat: int, preset: str, as_json: bool) -> int:
+    """The issue-19 table (module docstring)."""
+    from rcac_companion.learning.vehicle_plant import (
+        LearningPlant,
+        delays_of,
+        with_vehicle_limits,
+    )
+    from rcac_companion.transfer.px4_mapping import px4_feasible_set
+    from rcac_companion.tuning.search import predicted_px4
+    from sim.environment import ENVIRONMENTS
+    from sim.vehicles import SIH_QUADX, X500
+
+    env = ENVIRONMENTS["px4-gps"]
+    rows = []
+    for vehicle in (X500, SIH_QUADX):
+        feasible = px4_feasible_set(vehicle, {"default": ENVIRONMENTS["default"],
+                                              "px4-gps": env})
+        for mission_name in ("helix", "waypoint"):
+            mission = load_mission(mission_name)
+            base = load_hyperparameters(preset)
+            plant = LearningPlant(vehicle, delays=delays_of(env, "px4-gps"))
+            modes = (("ideal", ClosedLoop(mission, base, PAPER)),
+                     ("vehicle", ClosedLoop(mission, with_vehicle_limits(base, vehicle), vehicle,
+                                            plant=plant)),
+                     ("px4-ready", ClosedLoop(mission, with_vehicle_limits(base, vehicle),
+                                              vehicle, plant=plant, feasible=feasible)))
+            for mode, loop in modes:
+                go = functools.partial(simulate, loop, 100.0, chunks=1)
+                run = go()
+                if run.status != "ok":
+                    rows.append({"vehicle": vehicle.name, "mission": mission_name, "mode": mode,
+                                 "error": run.message})
+                    continue
+                wall = timed(go, repeat)
+                pred = predicted_px4(run.gains, vehicle, env, mission_name, seeds=3)
+                rows.append({"vehicle": vehicle.name, "mission": mission_name, "mode": mode,
+                             "changed": len(pred["clamped"]) + len(pred["margin"]),
+                             "clamped": pred["clamped"], "margin": pred["margin"],
+                             "learned_m": pred["learned_m"], "baseline_m": pred["baseline_m"],
+                             "ratio": pred["ratio"], "learned_truth_m": pred["learned_truth_m"],
+                             "baseline_truth_m": pred["baseline_truth_m"], "warm_s": wall})
+    if as_json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print("| vehicle | mission | learned | values changed | learned / baseline, estimate [m] "
+          "| truth [m] | warm run |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['vehicle']} | {r['mission']} | {r['mode']} | - | {r['error']} | | |")
+            continue
+        lt = r["learned_truth_m"]
+        bt = r["baseline_truth_m"]
+        print(f"| {r['vehicle']} | {r['mission']} | {r['mode']} | {r['changed']} | "
+              f"{r['learned_m']:.3f} / {r['baseline_m']:.3f} = {r['ratio']:.2f}x | "
+              f"{lt:.3f} / {bt:.3f} = {lt / bt:.2f}x | {1e3 * r['warm_s']:.0f} ms |")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=7)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--px4", action="store_true",
+                        help="the PX4-ready table instead (module docstring)")
+    parser.add_argument("--hyperparameters", default="default")
     args = parser.parse_args(argv)
+    if args.px4:
+        return px4_table(args.repeat, args.hyperparameters, args.json)
     results: dict = {"machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
 
     with tempfile.TemporaryDirectory() as cache:

@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcac_companion.errors import Choice, RcacError
-from sim.px4_parameters import PX4_PARAMETERS
+from sim.px4_parameters import PX4_PARAMETERS, px4_defaults
 from sim.vehicle_profile import VehicleProfile
 
 
@@ -407,15 +407,24 @@ PM_GRID = (24, 12)
 """Points of the margin tables: rate P (log-spaced over PX4's range) x rate I (linear)."""
 
 
+MIN_RATE_DAMPING = 0.5
+"""--px4-ready keeps the roll and pitch rate P at least this fraction of PX4's default: with
+the rate P at PX4's minimum (0.01) the attitude loop of sih-quadx crossed over at 0.28 Hz with
+its 45-deg margin intact, below the position loop's needs, and the helix flew 9x the
+baseline's error (docs/learning.md)."""
+
+
 def px4_feasible_set(vehicle: VehicleProfile, environments=None,
-                     min_phase_margin_deg: float = DEFAULT_PHASE_MARGIN_DEG):
+                     min_phase_margin_deg: float = DEFAULT_PHASE_MARGIN_DEG,
+                     min_rate_damping: float = MIN_RATE_DAMPING):
     """The PX4-feasible set of the 18 gains on ``vehicle`` for ``learn --px4-ready``
     (:class:`rcac_companion.learning.px4_ready.Px4FeasibleSet`): PX4's ranges of the 15
     mapped values through the matched mapping, the sign of every integral gain (PX4's
     ranges hold no negative one), and, for roll and pitch, the attitude loops' phase margin
     on the vehicle with its motor lag in every one of ``environments`` (name -> environment;
     default: the target's default, as ``fly`` enforces it), as :func:`with_phase_margin`
-    enforces it (0: no margin).
+    enforces it (0: no margin), and the roll and pitch rate P at least ``min_rate_damping``
+    times PX4's default for the airframe (the cascade's separation; 0: PX4's minimum).
 
     Raises:
         RcacError: the vehicle has no rotors (no torque per unit, no motor lag), or PX4's
@@ -440,6 +449,8 @@ def px4_feasible_set(vehicle: VehicleProfile, environments=None,
         row[pr.R_K0] = pk.minimum * inset
         row[pr.R_K1] = pk.maximum / inset
         p0 = pp.minimum if pp.minimum > 0.0 else 1e-6 * pp.maximum
+        if pair in ("roll", "pitch") and min_rate_damping > 0.0:
+            p0 = max(p0, min_rate_damping * px4_defaults(vehicle.px4_airframe)[names[1]])
         row[pr.R_P0] = unit * p0 * inset
         row[pr.R_P1] = unit * pp.maximum / inset
         row[pr.R_I0] = unit * pi.minimum * inset

@@ -32,8 +32,9 @@ Objectives (lower is better; a failed run scores ``inf`` with its reason, never 
   applies it (matched, clamped where needed, the attitude margin step) and flown on the same
   mission in the target plant with that vehicle and environment (60 s, seed 0); the score is
   the worst, over the missions, of its horizontal RMS after 10 s over the PX4 baseline's on
-  the same flight. A point whose mapping must clamp, reverse or lower a value is recorded
-  with the count (``mapping_changes``).
+  the same flight, both scored as a real flight's log is (PX4's estimate against the
+  setpoint, as ``validate --against`` predicts real flights). How many values the mapping
+  had to clamp, reverse or lower is recorded (``mapping_changes``).
 
 Points are evaluated in chunks on an executor (serial, worker processes, or a Dask
 cluster's Client); each result is appended to ``results.jsonl`` as it arrives, keyed by
@@ -347,8 +348,10 @@ def predicted_px4(gains: np.ndarray, vehicle, environment, mission_name: str,
     """``validate``'s prediction of learned gains flown by PX4: the mapping as ``fly`` applies
     it (matched, clamped where needed, the attitude margin step in ``environment``), flown on
     ``mission_name`` in the target plant with ``vehicle`` and ``environment`` against the
-    PX4 baseline on the same seeds. Returns the mean horizontal RMS after 10 s of both
-    [m], their ratio, and the names the mapping changed (``clamped``: out of range or sign
+    PX4 baseline on the same seeds. Returns the mean horizontal RMS after 10 s of both [m],
+    scored as a real flight's log is (PX4's estimate against the setpoint, as ``validate
+    --against`` predicts real flights; ``*_truth_m``: the true position's), their ratio, and
+    the names the mapping changed (``clamped``: out of range or sign
     reversed, ``margin``: lowered by the margin step); learned ``None`` if unstable."""
     from rcac_companion.gains import GainSet
     from rcac_companion.transfer.target import TargetScenario, fly_target
@@ -359,16 +362,19 @@ def predicted_px4(gains: np.ndarray, vehicle, environment, mission_name: str,
     out: dict = {"clamped": list(mapped.clamped), "margin": list(mapped.margin_limited),
                  "unstable": []}
     for label in ("baseline", "learned_px4"):
-        rms = []
+        est, truth = [], []
         for seed in range(seeds):
             run = fly_target(sc, controllers[label], seed)
             if not run.stable:
                 out["unstable"].append(f"{label} seed {seed}: {run.message}")
                 break
-            rms.append(run.metrics()["horizontal"])
-        out[f"{label.split('_')[0]}_m"] = float(np.mean(rms)) if len(rms) == seeds else None
-    b, m = out.pop("baseline_m"), out.pop("learned_m")
-    out["baseline_m"], out["learned_m"] = b, m
+            est.append(run.metrics(of="estimate")["horizontal"])
+            truth.append(run.metrics()["horizontal"])
+        short = label.split("_")[0]
+        ok = len(est) == seeds
+        out[f"{short}_m"] = float(np.mean(est)) if ok else None
+        out[f"{short}_truth_m"] = float(np.mean(truth)) if ok else None
+    b, m = out["baseline_m"], out["learned_m"]
     out["ratio"] = (m / b) if (m is not None and b) else None
     return out
 
