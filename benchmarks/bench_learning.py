@@ -121,7 +121,7 @@ def px4_table(repeat: int, preset: str, as_json: bool) -> int:
         for mission_name in ("helix", "waypoint"):
             mission = load_mission(mission_name)
             base = load_hyperparameters(preset)
-            plant = LearningPlant(vehicle, delays=delays_of(env, "px4-gps"))
+            plant = LearningPlant(vehicle, delays=delays_of(env, "px4-gps"), lumped=True)
             modes = (("ideal", ClosedLoop(mission, base, PAPER)),
                      ("vehicle", ClosedLoop(mission, with_vehicle_limits(base, vehicle), vehicle,
                                             plant=plant)),

@@ -225,3 +225,17 @@ def test_tune_predicted_px4_scores_the_predicted_flight(tmp_path):
     pred = res["predicted"]["waypoint"]
     assert res["score"] == pytest.approx(pred["learned_m"] / pred["baseline_m"])
     assert res["mapping_changes"] == 0
+
+
+def test_lumped_lags_add_no_states_and_lengthen_the_rotor_lag():
+    env = ENVS["px4-gps"]
+    d = delays_of(env, "px4-gps")
+    lumped = LearningPlant(X500, delays=d, lumped=True)
+    separate = LearningPlant(X500, delays=d)
+    assert lumped.extra_states() == 4 and separate.extra_states() == 16
+    ext, _ = lumped.arrays(100)
+    from rcac_companion.learning import vehicle_plant as vp
+
+    assert ext[vp.EXT_TUP] == pytest.approx(X500.rotors.time_constant_up_s + d.rate_s)
+    assert ext[vp.EXT_DELAYS] == 0.0 and ext[vp.EXT_CMD_DELAY] == env.command_delay_s
+    assert d.rate_s == pytest.approx(0.005 + 0.001 + math.sqrt(2) / (2 * math.pi * 40.0))

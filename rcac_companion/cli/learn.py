@@ -45,6 +45,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        help="feedback delays of a target environment as validate has them "
                        "(default, px4-gps): lags on the measured signals and the command delay "
                        "(default: none, the true state)")
+    learn.add_argument("--lags", choices=("lumped", "separate"), default="lumped",
+                       help="with --environment on a vehicle: the feedback lags added to the "
+                       "rotors' lag (default; 1.5-3x faster) or as lags of their own on the "
+                       "measured position, velocity, angles and rates")
     learn.add_argument("--px4-ready", action="store_true",
                        help="learn inside PX4's feasible set for --vehicle: every mapped value "
                        "within PX4's range (no clamp, no sign reversed) and the attitude loops' "
@@ -108,7 +112,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     from rcac_companion.transfer.px4_mapping import learning_setup, px4_ready_check
 
     hp, plant, feasible = learning_setup(hp, vehicle, plant_kind, args.environment,
-                                         args.px4_ready, args.min_phase_margin)
+                                         args.px4_ready, args.min_phase_margin, args.lags)
     duration = mission.duration_s if args.duration is None else args.duration
     if args.step > duration:
         raise RcacError(f"--step {args.step:g} s is longer than the run ({duration:g} s)")

@@ -202,7 +202,7 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
                       work[N_GAINS * N_GAINS:N_GAINS * N_GAINS + 3 * WORK_ROWS].reshape(
                           (WORK_ROWS, 3)))
     delayed = ext[EXT_DELAYS] > 0.5
-    if delayed and ext[EXT_CMD_DELAY] > 0.0:
+    if ext[EXT_CMD_DELAY] > 0.0:
         rn, re, rd, vn, ve, vd = reference(kind, traj, max(t - ext[EXT_CMD_DELAY], 0.0))
     else:
         rn, re, rd, vn, ve, vd = reference(kind, traj, t)

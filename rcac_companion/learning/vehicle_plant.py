@@ -100,11 +100,16 @@ class LearningPlant:
         vehicle: the profile (its rotors give the actuators).
         actuators: rotors with lag, thrust curve and saturation, and the airframe's drag.
         delays: feedback lags, or None for the true state.
+        lumped: with actuators, the feedback lags added to the rotors' time constants (the
+            rate lag: in a SISO loop a lag in the feedback and one in the forward path give
+            the loop the same phase) instead of 12 lag states of their own: no stiffer
+            states than the rotors', so 1.5-2x fewer steps; the command delay stays.
     """
 
     vehicle: VehicleProfile
     actuators: bool = True
     delays: FeedbackDelays | None = None
+    lumped: bool = False
 
     def __post_init__(self) -> None:
         if self.actuators and self.vehicle.rotors is None:
@@ -122,9 +127,13 @@ class LearningPlant:
     def rotor_count(self) -> int:
         return self.vehicle.rotors.count if self.actuators else 0
 
+    @property
+    def lag_states(self) -> bool:
+        return self.delays is not None and not (self.lumped and self.actuators)
+
     def extra_states(self) -> int:
         """States after the CT-RCAC blocks: rotors, then delays."""
-        return self.rotor_count + (DELAY_STATES if self.delays is not None else 0)
+        return self.rotor_count + (DELAY_STATES if self.lag_states else 0)
 
     def arrays(self, start: int) -> tuple[np.ndarray, np.ndarray]:
         """``(ext, rmat)`` for the compiled closed loop, extra states from index ``start``."""
@@ -141,6 +150,9 @@ class LearningPlant:
             ext[EXT_KF] = r.thrust_max_n if linear else r.thrust_coefficient
             ext[EXT_SMIN], ext[EXT_SMAX] = r.state_limits
             ext[EXT_TUP], ext[EXT_TDOWN] = r.time_constant_up_s, r.time_constant_down_s
+            if self.delays is not None and self.lumped:
+                ext[EXT_TUP] += self.delays.rate_s
+                ext[EXT_TDOWN] += self.delays.rate_s
             ext[EXT_FMAX] = r.max_thrust_per_rotor_n
             ext[EXT_DRAG_LIN:EXT_DRAG_LIN + 3] = v.drag.linear_n_per_m_s
             ext[EXT_DRAG_QUAD:EXT_DRAG_QUAD + 3] = v.drag.quadratic_n_per_m2_s2
@@ -151,12 +163,13 @@ class LearningPlant:
             rmat[:, 6] = np.array(r.directions, dtype=float)
             # the moment ratio folded into the direction column: tau_z = sum dir c_m F
             rmat[:, 6] *= r.moment_ratio_m
-        if self.delays is not None:
+        if self.lag_states:
             ext[EXT_DELAYS] = 1.0
             ext[EXT_DELAY_START] = start + self.rotor_count
             ext[EXT_D_POS] = self.delays.position_s
             ext[EXT_D_ATT] = self.delays.attitude_s
             ext[EXT_D_RATE] = self.delays.rate_s
+        if self.delays is not None:
             ext[EXT_CMD_DELAY] = self.delays.command_s
         return ext, np.ascontiguousarray(rmat)
 
@@ -167,7 +180,7 @@ class LearningPlant:
         if self.actuators:
             r = self.vehicle.rotors
             out[:r.count] = r.state_for_thrust(self.vehicle.hover_thrust_n / r.count)
-        if self.delays is not None:
+        if self.lag_states:
             o = self.rotor_count
             out[o + 6:o + 9] = euler0
         return out
@@ -181,7 +194,8 @@ class LearningPlant:
                   "time_constant_down_s": r.time_constant_down_s,
                   "max_thrust_per_rotor_n": r.max_thrust_per_rotor_n, "rotors": r.count}
         if self.delays is not None:
-            d["feedback_lags"] = self.delays.as_dict()
+            d["feedback_lags"] = self.delays.as_dict() | {"lumped_into_rotor_lag":
+                                                          self.lumped and self.actuators}
         return d
 
 

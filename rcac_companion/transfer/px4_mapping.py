@@ -506,10 +506,12 @@ def px4_feasible_set(vehicle: VehicleProfile, environments=None,
 
 
 def learning_setup(hp, vehicle, plant_kind: str = "vehicle", environment: str | None = None,
-                   px4_ready: bool = False, min_phase_margin_deg: float = 45.0):
+                   px4_ready: bool = False, min_phase_margin_deg: float = 45.0,
+                   lags: str = "lumped"):
     """``(hyperparameters, plant, feasible set)`` of learn's options: the ideal model for a
     profile without rotors (``plant`` None), the vehicle's actuators, limits and the
-    environment's lags for one with them, and for ``px4_ready`` the PX4-feasible set whose
+    environment's lags for one with them (``lags``: ``lumped`` into the rotor lag, or
+    ``separate`` states), and for ``px4_ready`` the PX4-feasible set whose
     margin holds in the default environment (as ``fly`` checks it) and in ``environment``.
     A mode that needs actuator dynamics the profile lacks is one line (RcacError)."""
     from rcac_companion.learning.vehicle_plant import (
@@ -538,7 +540,8 @@ def learning_setup(hp, vehicle, plant_kind: str = "vehicle", environment: str | 
         envs[environment] = env
     if not has_rotors or (plant_kind == "ideal" and delays is None):
         return hp, None, None
-    plant = LearningPlant(vehicle, actuators=plant_kind == "vehicle", delays=delays)
+    plant = LearningPlant(vehicle, actuators=plant_kind == "vehicle", delays=delays,
+                          lumped=lags == "lumped")
     if plant.actuators:
         hp = with_vehicle_limits(hp, vehicle)
     feasible = None
