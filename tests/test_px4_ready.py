@@ -239,3 +239,16 @@ def test_lumped_lags_add_no_states_and_lengthen_the_rotor_lag():
     assert ext[vp.EXT_TUP] == pytest.approx(X500.rotors.time_constant_up_s + d.rate_s)
     assert ext[vp.EXT_DELAYS] == 0.0 and ext[vp.EXT_CMD_DELAY] == env.command_delay_s
     assert d.rate_s == pytest.approx(0.005 + 0.001 + math.sqrt(2) / (2 * math.pi * 40.0))
+
+
+def test_fly_uploads_a_px4_ready_gains_file_without_clamp(tmp_path, capsys):
+    """fly's own mapping (flight/session.gains_parameters, clamp off, the margin step on)
+    takes a --px4-ready gains file as learned: nothing refused, nothing lowered."""
+    from rcac_companion.flight.session import gains_parameters
+
+    out = tmp_path / "g.toml"
+    assert main(["learn", "--mission", "helix", "--vehicle", "sih-quadx", "--px4-ready",
+                 "--duration", "60", "--out", str(out), "--no-plots", "--json"]) == 0
+    capsys.readouterr()
+    source = gains_parameters(out, SIH_QUADX, clamp=False)
+    assert not any(n.startswith(("CLAMPED", "MARGIN", "WARNING")) for n in source.notes)
