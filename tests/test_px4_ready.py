@@ -252,3 +252,20 @@ def test_fly_uploads_a_px4_ready_gains_file_without_clamp(tmp_path, capsys):
     capsys.readouterr()
     source = gains_parameters(out, SIH_QUADX, clamp=False)
     assert not any(n.startswith(("CLAMPED", "MARGIN", "WARNING")) for n in source.notes)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--objective", "source", "--px4-ready"], "applies to --objective predicted-px4 only"),
+    (["--objective", "predicted-px4", "--vehicle", "{norotors}"], "has no actuator dynamics"),
+    (["--objective", "predicted-px4", "--environment", "mars"], "unknown environment 'mars'"),
+])
+def test_tune_bad_input_is_one_line(tmp_path, capsys, argv, match):
+    norotors = tmp_path / "bare.toml"
+    norotors.write_text('name = "bare"\nmass_kg = 1.2\ninertia_kg_m2 = [0.01, 0.01, 0.02]\n')
+    argv = [a.format(norotors=norotors) for a in argv]
+    code = main(["tune", *argv, "--budget", "1", "--workers", "1", "--out",
+                 str(tmp_path / "t"), "--no-plots"])
+    err = capsys.readouterr().err
+    assert code != 0 and match in err
+    assert err.count("\n") == 1 and err.startswith("rcac-companion: error: ")
+    assert not (tmp_path / "t" / "results.jsonl").exists()

@@ -80,6 +80,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         write_best,
     )
 
+    if args.px4_ready and args.objective != "predicted-px4":
+        raise RcacError("--px4-ready applies to --objective predicted-px4 only (the other "
+                        "objectives learn on the paper's ideal model)")
     missions = [m.strip() for m in args.mission.split(",") if m.strip()]
     if not missions:
         raise RcacError("--mission: give at least one mission")

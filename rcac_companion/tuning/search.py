@@ -335,7 +335,10 @@ def _vehicle_setup(task: Task):
         from rcac_companion.transfer.px4_mapping import environment_named, learning_setup
         from sim.vehicles import get_vehicle
 
-        vehicle = get_vehicle(task.vehicle)
+        try:
+            vehicle = get_vehicle(task.vehicle)
+        except ValueError as exc:  # VehicleError: one line naming the file and key
+            raise RcacError(f"--vehicle: {exc}") from None
         probe = _space(task).base
         _, plant, feasible = learning_setup(probe, vehicle, "vehicle", task.environment,
                                             task.px4_ready)
