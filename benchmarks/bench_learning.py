@@ -145,16 +145,16 @@ def px4_table(repeat: int, preset: str, as_json: bool) -> int:
     if as_json:
         print(json.dumps(rows, indent=2))
         return 0
-    print("| vehicle | mission | learned | values changed | learned / baseline, estimate [m] "
+    print("| vehicle, mission | learned | values changed | learned / baseline, estimate [m] "
           "| truth [m] | warm run |")
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         if "error" in r:
-            print(f"| {r['vehicle']} | {r['mission']} | {r['mode']} | - | {r['error']} | | |")
+            print(f"| {r['vehicle']}, {r['mission']} | {r['mode']} | - | {r['error']} | | |")
             continue
         lt = r["learned_truth_m"]
         bt = r["baseline_truth_m"]
-        print(f"| {r['vehicle']} | {r['mission']} | {r['mode']} | {r['changed']} | "
+        print(f"| {r['vehicle']}, {r['mission']} | {r['mode']} | {r['changed']} | "
               f"{r['learned_m']:.3f} / {r['baseline_m']:.3f} = {r['ratio']:.2f}x | "
               f"{lt:.3f} / {bt:.3f} = {lt / bt:.2f}x | {1e3 * r['warm_s']:.0f} ms |")
     return 0
