@@ -173,5 +173,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
         from rcac_companion.cli.tables import print_learning_summary
 
         print_learning_summary(summary, mission.name)
+        if feasible is not None and not summary["px4_ready"]["changed"]:
+            print(f"px4-ready: every mapped value within PX4's range for {vehicle.name}, the "
+                  "attitude margin held: fly needs no --clamp and lowers nothing")
     return 0
 
