@@ -23,7 +23,7 @@ ALLOWED = {
     "records": {"shared", "sim"},
     "transfer": {"learning", "records", "shared", "sim"},
     "tuning": {"learning", "transfer", "shared", "sim"},
-    "flight": {"transfer", "records", "shared", "sim"},
+    "flight": {"learning", "transfer", "records", "shared", "sim"},
     "identification": {"records", "shared", "sim"},
     "cli": {"learning", "transfer", "tuning", "flight", "records", "identification", "shared",
             "sim"},

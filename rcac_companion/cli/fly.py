@@ -91,7 +91,67 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     fly.add_argument("--seed", type=seed_type, default=0,
                      help=f"the simulated vehicle's noise seed (default 0; 0 to {MAX_SEED})")
     fly.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_learning_arguments(fly)
     fly.set_defaults(func=cmd_fly)
+
+
+def add_learning_arguments(fly: argparse.ArgumentParser) -> None:
+    """``--learn-in-flight`` and its options (rcac_companion.flight.inflight_learning)."""
+    g = fly.add_argument_group("learning in flight")
+    g.add_argument("--learn-in-flight", action="store_true",
+                   help="the companion flies the outer P-PI law itself (attitude and thrust "
+                   "setpoints at --rate) and adapts its 9 gains with CT-RCAC during the "
+                   "mission, under a supervisor that sends the vehicle to Hold on any breach")
+    g.add_argument("--start-gains", default=None, metavar="FILE|baseline",
+                   help="where the learning starts: a gains file learned for this vehicle, or "
+                   "baseline (PX4's default gains in the law's terms); default: the --gains "
+                   "file (the last learn's), or baseline with --params")
+    g.add_argument("--learn-hyperparameters", default="default", metavar="NAME|PATH",
+                   help="CT-RCAC hyperparameters of the x, y, z loops (default: the default "
+                   "preset)")
+    g.add_argument("--no-adapt", action="store_true",
+                   help="with --learn-in-flight: fly the law with the start gains, no adaptation")
+    g.add_argument("--upload-learned", action="store_true",
+                   help="after a completed learning flight: map the learned gains (--mapping, "
+                   "--clamp) and upload them verified; nothing after an aborted one")
+    g.add_argument("--learn-watchdog", type=positive_number, default=0.3, metavar="S",
+                   help="supervisor: most flight time between two setpoints, and the oldest "
+                   "position estimate a setpoint may use (default 0.3 s)")
+    g.add_argument("--learn-max-error", type=positive_number, default=1.0, metavar="M",
+                   help="supervisor: tracking error bound (default 1 m)")
+    g.add_argument("--learn-max-tilt", type=positive_number, default=30.0, metavar="DEG",
+                   help="supervisor: measured tilt bound, and the commanded tilt limit "
+                   "(default 30 deg)")
+
+
+def learning_request(args: argparse.Namespace, vehicle, source):
+    """The ``FlyRequest.learning`` of ``--learn-in-flight`` (None without it)."""
+    opts = ("start_gains", "upload_learned", "no_adapt")
+    if not args.learn_in_flight:
+        given = [o for o in opts if getattr(args, o)]
+        if given:
+            raise RcacError(f"--{given[0].replace('_', '-')} needs --learn-in-flight")
+        return None
+    from rcac_companion.flight.inflight_learning import InFlightLearning, start_gains
+    from rcac_companion.flight.learning_supervisor import SupervisorLimits
+    from rcac_companion.learning.hyperparameters import load_hyperparameters
+
+    if args.upload_learned and args.restore_after:
+        raise RcacError("--upload-learned and --restore-after contradict each other")
+    if args.upload_learned and args.no_adapt:
+        raise RcacError("--upload-learned with --no-adapt: nothing is learned")
+    spec = args.start_gains
+    if spec is None:
+        spec = source.path if source.kind == "gains" else "baseline"
+    start = start_gains(spec, vehicle)
+    limits = SupervisorLimits(max_gap_s=args.learn_watchdog,
+                              max_estimate_age_s=args.learn_watchdog,
+                              max_error_m=args.learn_max_error,
+                              max_tilt_deg=min(args.learn_max_tilt, 89.0))
+    return InFlightLearning(start, load_hyperparameters(args.learn_hyperparameters), limits,
+                            learn=not args.no_adapt, upload_learned=args.upload_learned,
+                            mapping=args.mapping, clamp=args.clamp,
+                            min_phase_margin_deg=args.min_phase_margin)
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
@@ -108,6 +168,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     if args.connect is not None:
         parse_connection_url(args.connect)  # a bad URL is one line, before anything else
     source = parameter_source(args, vehicle)
+    learning = learning_request(args, vehicle, source)
     plan = FlightPlan(mission, duration_s=args.duration, settle_s=args.settle,
                       rate_hz=args.rate, feedforward=args.feedforward,
                       speed_factor=args.speed_factor, max_error_m=args.max_error,
@@ -139,7 +200,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
                      connect_timeout_s=args.connect_timeout,
                      sim_args=["--seed", str(args.seed)], say=say,
                      ringing=RingingLimits(max_tilt_deg=args.max_tilt,
-                                           abort=not args.no_ringing_abort))
+                                           abort=not args.no_ringing_abort),
+                     learning=learning)
     summary = run_async(fly_session(req))
     if args.json:
         print(json.dumps(json_safe(summary), indent=2))

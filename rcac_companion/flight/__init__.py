@@ -6,6 +6,7 @@ read-back and rollback, and fly a mission in offboard mode with aborts. Only the
 real vehicle from a simulated one.
 
 May import the shared top-level modules of :mod:`rcac_companion` (errors, paths, missions,
-gains), :mod:`rcac_companion.transfer` (the PX4 mapping), :mod:`rcac_companion.records` and
+gains), :mod:`rcac_companion.learning` (the P-PI law and CT-RCAC, for in-flight learning),
+:mod:`rcac_companion.transfer` (the PX4 mapping), :mod:`rcac_companion.records` and
 :mod:`sim`; never the CLI.
 """

@@ -230,6 +230,7 @@ class FlyRequest:
     connect_timeout_s: float = 20.0
     sim_args: list[str] = field(default_factory=list)
     say: object = print
+    learning: object = None  # InFlightLearning (flight.inflight_learning): fly --learn-in-flight
 
 
 def flight_stem(logs: Path, mission_name: str) -> Path:
@@ -371,6 +372,10 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
             raise
         summary.update(_outcome_json(outcome))
         await _restore_after(req, params, current, safety, outcome, summary, say)
+        if req.learning is not None:
+            from rcac_companion.flight.inflight_learning import finish_learning
+
+            await finish_learning(req, params, outcome, summary, say)
         return summary
     finally:
         signals.remove()
@@ -392,7 +397,12 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         live = _LiveAdapter(req.rerun, req.plan)
         observers.append(live)
     display = FlightDisplay(enabled=req.say is not None)
-    flight = OffboardFlight(ap, req.plan, observers, stop, display.update)
+    if req.learning is not None:
+        from rcac_companion.flight.inflight_learning import learning_flight
+
+        flight = await learning_flight(req, ap, observers, stop, display.update)
+    else:
+        flight = OffboardFlight(ap, req.plan, observers, stop, display.update)
     flight_ref.append(flight)
 
     async def restore_gains():  # after ringing, in the air: the backup of what was flown

@@ -1,0 +1,533 @@
+"""Learning in flight: the companion closes the position and velocity loops itself, over
+MAVLink, and adapts their 9 gains with CT-RCAC while it flies (``fly --learn-in-flight``).
+
+**The law** (:class:`OuterLaw`): the paper's outer P-PI law of
+:mod:`rcac_companion.learning.controller`, per NED axis i (x, y, z):
+
+    e = r - y,  e_v = k_p1 e [+ r'] - y',  u = k_p1 e + k_p2 e_v + k_i int(e_v)  [N]
+
+(``ppi_loop`` itself, called as plain Python), the desired force ``F_d = u - m g e_z``
+(gravity feed-forward with the profile's mass), turned into a collective thrust T [N] and
+roll, pitch [rad] for the reference yaw by the law's ``force_to_attitude``; the attitude
+goes out as a quaternion (MAVSDK ``Offboard.set_attitude``: SET_ATTITUDE_TARGET, type mask
+7) with the normalized thrust ``T_norm = hover * T / (m g)``, ``hover`` the vehicle's
+MPC_THR_HOVER (read before take-off; the profile's hover fraction when it cannot be read):
+PX4's own position controller scales its thrust the same way. PX4 keeps its attitude and
+rate loops with whatever gains are on the vehicle. Units: SI, NED, body FRD; time is flight
+time (the vehicle's clock). The integral is forward Euler over the measured tick interval.
+The law flies every offboard setpoint (the transfer to the start point, the hold, the
+mission); the commanded tilt is limited to the supervisor's tilt bound.
+
+**The adaptation** (:class:`InFlightRCAC`): CT-RCAC of :mod:`rcac_companion.learning.rcac`
+per outer loop (z = y - r, Phi = [e, e_v, int e_v], the applied u; G_f, R_z and R_theta from
+a hyperparameter preset or file, x, y, z loops), during the mission only. Discretized as
+follows: between two setpoint ticks the measured signals (Phi, u and z of the earlier tick)
+are held (zero-order hold, as the autopilot holds the setpoint); over the measured interval h
+the filter G_f is integrated exactly (the matrix exponential of its realization), and the
+information integrals ``int Phi_f' R_z Phi_f`` and ``int Phi_f' R_z (z - u_f)`` by the
+trapezoid rule on the filter's outputs at both ends. The gains are the minimizer of the
+paper's cost with the prior centred on the start gains instead of zero,
+
+    J(theta) = int zhat' R_z zhat + (theta - theta0)' R_theta (theta - theta0),
+    theta* = (R_theta + int Phi_f' R_z Phi_f)^-1 (R_theta theta0 - int Phi_f' R_z (z - u_f)),
+
+so that the flight starts from gains that fly (never from zero in the air) and R_theta says
+how much the data must show before they move. With theta0 = 0 it is the learning run's
+minimizer. The new gains are checked by the supervisor
+(:mod:`rcac_companion.flight.learning_supervisor`) before they are applied.
+
+**Start gains** (:func:`start_gains`): a gains file (``learn``'s, for this vehicle: a file
+whose provenance names another vehicle is refused), or ``baseline``: PX4's default gains of
+the profile's airframe in the law's terms (the matched mapping's inverse,
+:func:`rcac_companion.transfer.px4_mapping.px4_to_gains`). The inner-loop rows of the start
+gains are carried into the learned gains file unchanged (PX4 flies the attitude).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from rcac_companion.errors import RcacError
+from rcac_companion.flight.learning_supervisor import Supervisor, SupervisorLimits
+from rcac_companion.flight.offboard_flight import FlightAbort, FlightPlan, OffboardFlight
+from rcac_companion.flight.ringing import roll_pitch
+from rcac_companion.learning.controller import ControllerOptions, force_to_attitude, ppi_loop
+from rcac_companion.learning.rcac import realize_filter
+
+OUTER = ("x", "y", "z")
+THRUST_CLIP = (0.02, 0.98)  # the normalized thrust sent is clipped here (the supervisor
+# aborts well inside: SupervisorLimits.thrust_min/max)
+
+_ppi = ppi_loop.py_func
+_force_to_attitude = force_to_attitude.py_func
+
+
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, ...]:
+    """(w, x, y, z) body FRD -> NED of 3-2-1 Euler angles [rad] (as MAVSDK builds it)."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def tilt_deg(q) -> float:
+    """Angle between body z and the vertical of a quaternion (w, x, y, z) [deg]."""
+    roll, pitch = roll_pitch(*q)
+    return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
+
+
+# ---------------------------------------------------------------- start gains
+@dataclass(frozen=True)
+class StartGains:
+    """Where a learning flight starts: ``values`` (6, 3) SI gains (rows x, y, z, roll, pitch,
+    yaw), ``label`` (a file name or ``baseline``), the law's ``options``."""
+
+    values: np.ndarray
+    label: str
+    options: ControllerOptions = ControllerOptions()
+    path: Path | None = None
+
+
+def baseline_gains(vehicle) -> np.ndarray:
+    """PX4's default gains of ``vehicle``'s airframe as the law's (6, 3) SI gains: the
+    matched mapping's inverse (structure-aware where the matched one has no solution)."""
+    from rcac_companion.transfer.px4_mapping import Mapping, px4_to_gains
+    from sim.px4_parameters import px4_defaults
+
+    values = px4_defaults(vehicle.px4_airframe)
+    try:
+        return px4_to_gains(values, vehicle, Mapping.MATCHED)
+    except RcacError:
+        return px4_to_gains(values, vehicle, Mapping.STRUCTURE_AWARE)
+
+
+def start_gains(spec: str | Path, vehicle) -> StartGains:
+    """``baseline`` or a gains file (module docstring); refuses a file learned for another
+    vehicle profile, and outer gains that do not fly (a k_p1 or k_p2 not positive)."""
+    if str(spec) == "baseline":
+        return StartGains(baseline_gains(vehicle), "baseline")
+    from rcac_companion.gains import load_gains
+    from rcac_companion.learning.hyperparameters import controller_options
+
+    path = Path(spec)
+    gains = load_gains(path)
+    prov = gains.provenance or {}
+    learned_for = prov.get("vehicle", {})
+    name = learned_for.get("name") if isinstance(learned_for, dict) else learned_for
+    if name and name != vehicle.name:
+        raise RcacError(f"--start-gains {path}: learned for the vehicle {name!r}, this flight "
+                        f"is {vehicle.name!r}; learn for it (`rcac-companion learn --vehicle "
+                        f"{vehicle.name}`) or start from baseline; nothing was changed")
+    options = ControllerOptions()
+    table = (prov.get("hyperparameters") or {}).get("controller")
+    if isinstance(table, dict):
+        options = controller_options(table, f"{path} [provenance.hyperparameters.controller]")
+    if not options.gravity_feedforward:
+        raise RcacError(f"--start-gains {path}: learned without gravity feed-forward; the "
+                        "in-flight law needs it")
+    outer = gains.values[:3, :2]
+    if not np.all(outer > 0.0):
+        raise RcacError(f"--start-gains {path}: outer k_p1 and k_p2 must be positive to fly, "
+                        f"got {np.round(gains.values[:3], 4).tolist()}")
+    return StartGains(gains.values.copy(), path.name, options, path)
+
+
+# ---------------------------------------------------------------- the law
+@dataclass
+class OuterCommand:
+    """One tick of the outer law: attitude [rad], normalized thrust, and what the RCAC
+    needs (per loop z = y - r, Phi = [e, e_v, int e_v], u [N]), and the thrust [N]."""
+
+    roll: float
+    pitch: float
+    yaw: float
+    thrust: float
+    thrust_n: float
+    z: np.ndarray
+    phi: np.ndarray
+    u: np.ndarray
+
+    @property
+    def quaternion(self) -> tuple[float, ...]:
+        return euler_to_quaternion(self.roll, self.pitch, self.yaw)
+
+
+class OuterLaw:
+    """The outer P-PI law (module docstring) with gains ``gains`` (3, 3) [k_p1, k_p2, k_i].
+
+    Args:
+        gains: x, y, z rows (SI).
+        options: the law's options (gravity feed-forward, velocity feed-forward, thrust
+            mode, tilt limit).
+        mass_kg, gravity_m_s2: the profile's.
+        hover: normalized hover thrust (MPC_THR_HOVER).
+        max_tilt_deg: commanded tilt limit [deg] (the smaller of this and the options').
+    """
+
+    def __init__(self, gains, options: ControllerOptions, mass_kg: float, gravity_m_s2: float,
+                 hover: float, max_tilt_deg: float) -> None:
+        self.gains = np.asarray(gains, dtype=float).reshape(3, 3).copy()
+        self.options = options
+        self.mass, self.g = float(mass_kg), float(gravity_m_s2)
+        if not 0.05 <= hover <= 0.95:
+            raise RcacError(f"hover thrust {hover:g} outside [0.05, 0.95]")
+        self.hover = float(hover)
+        tilt = max_tilt_deg if options.max_tilt_deg is None else min(max_tilt_deg,
+                                                                     options.max_tilt_deg)
+        self.max_tilt = math.radians(tilt)
+        self.integral = np.zeros(3)
+
+    def step(self, dt: float, pos, vel, q, ref_pos, ref_vel, yaw_ref: float) -> OuterCommand:
+        """The command for the estimate (position NED [m], velocity [m/s], attitude q) and the
+        reference (position, velocity, yaw); the integrals advance by ``dt`` [s] after."""
+        opts = self.options
+        z, phi, u = np.empty(3), np.empty((3, 3)), np.empty(3)
+        f = np.empty(3)
+        for i in range(3):
+            kp1, kp2, ki = self.gains[i]
+            e = float(ref_pos[i] - pos[i])
+            ff = float(ref_vel[i]) if opts.velocity_feedforward else 0.0
+            ui, e_v = _ppi(kp1, kp2, ki, e, float(vel[i]), float(self.integral[i]), ff)
+            phi[i] = (e, e_v, self.integral[i])
+            z[i] = -e
+            u[i] = ui
+            f[i] = ui * opts.outer_force_scale[i]
+            self.integral[i] += e_v * dt
+        w, x, y, zq = q
+        r13 = 2.0 * (x * zq + w * y)
+        r23 = 2.0 * (y * zq - w * x)
+        r33 = 1.0 - 2.0 * (x * x + y * y)
+        thrust_n, roll, pitch = _force_to_attitude(
+            f[0], f[1], f[2] - self.mass * self.g, yaw_ref, r13, r23, r33,
+            opts.thrust_mode.value == "projected", self.max_tilt)
+        if opts.max_thrust_n is not None:
+            thrust_n = min(thrust_n, opts.max_thrust_n)
+        thrust = self.hover * thrust_n / (self.mass * self.g)
+        return OuterCommand(roll, pitch, yaw_ref, thrust, thrust_n, z, phi, u)
+
+
+# ---------------------------------------------------------------- the adaptation
+class InFlightRCAC:
+    """CT-RCAC of the three outer loops, discretized for held signals (module docstring).
+
+    Args:
+        hyperparameters: a :class:`~rcac_companion.learning.hyperparameters.Hyperparameters`
+            (its x, y, z loops are used).
+        theta0: (3, 3) start gains, the prior's centre.
+    """
+
+    def __init__(self, hyperparameters, theta0) -> None:
+        self.theta0 = np.asarray(theta0, dtype=float).reshape(3, 3).copy()
+        self.loops = []
+        for name in OUTER:
+            hp = hyperparameters.loops[name]
+            real = realize_filter(hp.gf_num, hp.gf_den)
+            self.loops.append({
+                "a": real.a, "b": real.b, "c": real.c, "r_z": float(hp.r_z),
+                "r_theta": np.asarray(hp.r_theta, dtype=float),
+                "xf": np.zeros((real.order, 4)),  # filter states of Phi (3) and u
+                "info": np.zeros((3, 3)), "beta": np.zeros(3),
+            })
+        self._disc: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+        self.time_s = 0.0
+
+    def _discrete(self, i: int, h: float) -> tuple[np.ndarray, np.ndarray]:
+        key = (i, round(h, 6))
+        got = self._disc.get(key)
+        if got is None:
+            from scipy.linalg import expm
+
+            lp = self.loops[i]
+            n = lp["a"].shape[0]
+            m = np.zeros((n + 1, n + 1))
+            m[:n, :n], m[:n, n] = lp["a"] * h, lp["b"] * h
+            e = expm(m)
+            got = (e[:n, :n], e[:n, n])
+            if len(self._disc) < 64:
+                self._disc[key] = got
+        return got
+
+    def advance(self, h: float, z, phi, u) -> None:
+        """Integrate over ``h`` [s] with ``z`` (3,), ``phi`` (3, 3) and ``u`` (3,) held."""
+        if not h > 0.0:
+            return
+        for i, lp in enumerate(self.loops):
+            ad, bd = self._discrete(i, h)
+            v = np.array([phi[i][0], phi[i][1], phi[i][2], u[i]])
+            f0 = lp["c"] @ lp["xf"]
+            lp["xf"] = ad @ lp["xf"] + np.outer(bd, v)
+            f1 = lp["c"] @ lp["xf"]
+            rz = lp["r_z"]
+            p0, p1 = f0[:3], f1[:3]
+            lp["info"] += 0.5 * h * rz * (np.outer(p0, p0) + np.outer(p1, p1))
+            lp["beta"] += 0.5 * h * rz * (p0 * (z[i] - f0[3]) + p1 * (z[i] - f1[3]))
+        self.time_s += h
+
+    def gains(self) -> np.ndarray:
+        """theta* (3, 3) of the three loops."""
+        out = np.empty((3, 3))
+        for i, lp in enumerate(self.loops):
+            rt = lp["r_theta"]
+            out[i] = np.linalg.solve(np.diag(rt) + lp["info"], rt * self.theta0[i] - lp["beta"])
+        return out
+
+
+# ---------------------------------------------------------------- the flight
+@dataclass(frozen=True)
+class LearningConfig:
+    """How a learning flight flies and learns.
+
+    Attributes:
+        start: the start gains.
+        hyperparameters: CT-RCAC's (a Hyperparameters object).
+        mass_kg, gravity_m_s2: the profile's, for the gravity feed-forward and thrust scale.
+        hover: the vehicle's normalized hover thrust (MPC_THR_HOVER).
+        limits: the supervisor's.
+        learn: adapt the gains (False: fly the law with the start gains, for comparison).
+        vehicle_name: for the gains file's provenance.
+    """
+
+    start: StartGains
+    hyperparameters: object
+    mass_kg: float
+    gravity_m_s2: float
+    hover: float
+    limits: SupervisorLimits = SupervisorLimits()
+    learn: bool = True
+    vehicle_name: str = ""
+    hover_from: str = "MPC_THR_HOVER"
+
+
+@dataclass
+class LearningRecord:
+    """What the learning did: gains over time (flight time [s], 9 outer gains)."""
+
+    t: list = field(default_factory=list)
+    gains: list = field(default_factory=list)
+
+
+class InFlightLearningFlight(OffboardFlight):
+    """:class:`OffboardFlight` whose setpoints are the companion's attitude and thrust
+    (module docstring), with CT-RCAC adapting the outer gains during the mission and the
+    supervisor watching every tick; a breach is a :class:`FlightAbort` (Hold, land)."""
+
+    def __init__(self, autopilot, plan: FlightPlan, config: LearningConfig, observers=(),
+                 stop=None, display=None) -> None:
+        super().__init__(autopilot, plan, observers, stop, display)
+        self.config = config
+        start = config.start.values
+        self.law = OuterLaw(start[:3], config.start.options, config.mass_kg,
+                            config.gravity_m_s2, config.hover, config.limits.max_tilt_deg)
+        self.rcac = InFlightRCAC(config.hyperparameters, start[:3])
+        self.supervisor = Supervisor(start[:3], config.limits)
+        self.record = LearningRecord()
+        self._last_t: float | None = None
+        self._held = None
+        self._primed = False
+        self.learned_ticks = 0
+
+    def _send(self, pos: np.ndarray, vel: np.ndarray, yaw: float) -> None:
+        from mavsdk.plugins.offboard import Attitude
+
+        t = self.now()
+        period = 1.0 / self.plan.rate_hz
+        dt = period if self._last_t is None else min(max(t - self._last_t, 0.0), 3 * period)
+        self._last_t = t
+        learning = self.config.learn and self.phase == "mission"
+        if learning and self._held is not None:
+            self.rcac.advance(dt, *self._held)
+            theta = self.rcac.gains()
+            why = self.supervisor.gains(t, theta)
+            if why:
+                raise FlightAbort(f"supervisor: {why}")
+            self.law.gains = theta
+            self.learned_ticks += 1
+        est_p = self.tel.position if self.tel.position is not None else np.asarray(pos)
+        est_v = self.tel.velocity if self.tel.velocity is not None else np.zeros(3)
+        q = self.tel.quaternion
+        cmd = self.law.step(dt, est_p, est_v, q, pos, vel, yaw)
+        if self._primed:  # the setpoint before offboard starts is not a tick of the loop
+            why = self.supervisor.tick(t, tilt_deg(q), cmd.thrust,
+                                       float(np.linalg.norm(est_p - pos)),
+                                       t - self.tel.last_position_t)
+            if why:
+                raise FlightAbort(f"supervisor: {why}")
+        self._primed = True
+        thrust = min(max(cmd.thrust, THRUST_CLIP[0]), THRUST_CLIP[1])
+        self.ap.offboard.set_attitude(Attitude(math.degrees(cmd.roll), math.degrees(cmd.pitch),
+                                               math.degrees(cmd.yaw), float(thrust)))
+        self._held = (cmd.z, cmd.phi, cmd.u) if learning else None
+        self.last_setpoint = np.asarray(pos, dtype=float)
+        self.setpoints += 1
+        self.samples.setpoint_t.append(t)
+        self.timing.setpoint(t)
+        self._notify("setpoint", t, pos, vel if self.plan.feedforward else None, yaw)
+        self._notify("attitude_setpoint", t, cmd.quaternion, None, float(thrust))
+        if self.phase == "mission":
+            g9 = self.law.gains.reshape(9)
+            self.record.t.append(t)
+            self.record.gains.append(g9.copy())
+            self._notify("outer_gains", t, g9)
+
+    def final_gains(self) -> np.ndarray:
+        """The 18 gains after the flight: the outer rows as last applied, the inner rows
+        the start's."""
+        out = self.config.start.values.copy()
+        out[:3] = self.law.gains
+        return out
+
+    def report(self) -> dict:
+        """Plain data for the summary: start and final outer gains, their largest relative
+        change, ticks learned, the supervisor's breach and largest setpoint gap."""
+        start = self.config.start.values[:3]
+        final = self.law.gains
+        rel = np.abs(final - start) / np.maximum(np.abs(start), 1e-9)
+        return {
+            "learn": self.config.learn,
+            "start_gains": self.config.start.label,
+            "start_outer": start.tolist(),
+            "final_outer": final.tolist(),
+            "max_relative_change": float(rel.max()),
+            "learned_ticks": self.learned_ticks,
+            "learned_s": self.rcac.time_s,
+            "supervisor_breach": self.supervisor.breach,
+            "max_setpoint_gap_s": self.supervisor.max_gap_seen_s,
+            "hover": self.config.hover,
+            "hover_from": self.config.hover_from,
+            "limits": self.config.limits.as_dict(),
+        }
+
+
+def learned_gains_provenance(flight: InFlightLearningFlight, result: str, recording,
+                             mission_name: str) -> dict:
+    """The provenance of the gains file a learning flight writes."""
+    from rcac_companion import __version__
+
+    cfg = flight.config
+    return {
+        "software": f"rcac-companion {__version__}",
+        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "method": "CT-RCAC in flight on the companion (outer loops over MAVLink), prior on "
+                  "the start gains; inner rows carried from the start gains",
+        "flight": str(recording) if recording else "",
+        "flight_result": result,
+        "complete": result == "completed",
+        "mission": mission_name,
+        "vehicle": {"name": cfg.vehicle_name, "mass_kg": cfg.mass_kg},
+        "hover_thrust": cfg.hover,
+        "start_gains": cfg.start.label,
+        "learned_s": flight.rcac.time_s,
+        "hyperparameters": cfg.hyperparameters.as_dict(),
+        "supervisor": cfg.limits.as_dict(),
+        "supervisor_breach": flight.supervisor.breach or "",
+    }
+
+
+# ---------------------------------------------------------------- fly --learn-in-flight
+@dataclass
+class InFlightLearning:
+    """What ``fly --learn-in-flight`` asks (the session's ``FlyRequest.learning``).
+
+    Attributes:
+        start: the start gains; hyperparameters: CT-RCAC's; limits: the supervisor's.
+        learn: adapt (False: fly the law with the start gains only).
+        upload_learned: map the final gains (``mapping``, ``clamp``, the attitude loops'
+            ``min_phase_margin_deg``) and upload them verified, only after a completed flight.
+        flight: the flight, once made.
+    """
+
+    start: StartGains
+    hyperparameters: object
+    limits: SupervisorLimits = SupervisorLimits()
+    learn: bool = True
+    upload_learned: bool = False
+    mapping: str = "matched"
+    clamp: bool = False
+    min_phase_margin_deg: float = 45.0
+    flight: InFlightLearningFlight | None = None
+
+
+async def learning_flight(req, ap, observers, stop, display) -> InFlightLearningFlight:
+    """The flight of a ``FlyRequest`` with ``learning``: the hover thrust read from the vehicle
+    (MPC_THR_HOVER; the profile's hover fraction if it cannot be read)."""
+    from rcac_companion.flight.parameters import ParameterError, VehicleParameters
+
+    lr, vehicle = req.learning, req.vehicle
+    try:
+        hover = await VehicleParameters(ap.param).read("MPC_THR_HOVER")
+        hover_from = "MPC_THR_HOVER"
+    except ParameterError:
+        hover, hover_from = vehicle.hover_thrust_fraction, f"the profile {vehicle.name!r}"
+    config = LearningConfig(lr.start, lr.hyperparameters, vehicle.mass_kg,
+                            vehicle.gravity_m_s2, float(hover), lr.limits, lr.learn,
+                            vehicle.name, hover_from)
+    flight = InFlightLearningFlight(ap, req.plan, config, observers, stop, display)
+    lr.flight = flight
+    req.say(f"learning in flight: outer loops on the companion at {req.plan.rate_hz:g} Hz from "
+            f"{lr.start.label} (hover thrust {hover:.3f} from {hover_from}); CT-RCAC "
+            f"{'on' if lr.learn else 'off'} ({lr.hyperparameters.name})")
+    return flight
+
+
+def learned_gains_path(recording: Path | None, out_stem: Path, complete: bool) -> Path:
+    """Beside the recording (or the flight's outputs): ``<name>-inflight-gains.toml``, or
+    ``-inflight-gains-partial.toml`` for a flight that did not complete."""
+    base = Path(recording).with_suffix("") if recording else out_stem
+    return base.with_name(base.name + ("-inflight-gains.toml" if complete
+                                       else "-inflight-gains-partial.toml"))
+
+
+async def finish_learning(req, params, outcome, summary: dict, say) -> None:
+    """After the flight: the learning's report in the summary, the gains file written (partial
+    when the flight did not complete) and, with ``upload_learned`` after a completed flight
+    only, the final gains mapped and uploaded verified."""
+    from rcac_companion.gains import GainSet, save_gains
+
+    lr = req.learning
+    flight = lr.flight
+    if flight is None:
+        return
+    summary["learning"] = flight.report()
+    complete = outcome.result == "completed"
+    path = learned_gains_path(summary.get("recording"), req.out_stem, complete)
+    final = flight.final_gains()
+    prov = learned_gains_provenance(flight, outcome.result, summary.get("recording"),
+                                    req.plan.mission.name)
+    errors = {"flight_rms_m": {k: float(v) for k, v in outcome.rms.items()}} \
+        if outcome.rms else {}
+    try:
+        save_gains(GainSet(final, prov, errors), path)
+        summary["learned_gains"] = str(path)
+        say(f"learned gains{'' if complete else ' (partial: the flight did not complete)'}: "
+            f"{path} (outer gains moved at most "
+            f"{100 * summary['learning']['max_relative_change']:.1f} % from the start)")
+    except (OSError, RcacError) as exc:
+        summary["learned_gains"] = None
+        say(f"the learned gains could not be written: {exc}")
+    summary["learned_uploaded"] = {}
+    if not lr.upload_learned:
+        return
+    if not (complete and outcome.landed and not outcome.link_lost):
+        say("--upload-learned: nothing uploaded (the flight did not complete)")
+        return
+    from rcac_companion.transfer.px4_mapping import Mapping, gains_to_px4, with_phase_margin
+
+    try:
+        mapped = with_phase_margin(gains_to_px4(final, req.vehicle, Mapping.parse(lr.mapping),
+                                                clamp=lr.clamp),
+                                   req.vehicle, None, lr.min_phase_margin_deg)
+        current = await params.read_many(list(mapped.values))
+        report = await params.upload(mapped.values, current)
+    except Exception as exc:  # noqa: BLE001 - a refused mapping or upload: said, not raised
+        say(f"--upload-learned: not uploaded: {exc}")
+        summary["learned_upload_error"] = str(exc)
+        return
+    summary["learned_uploaded"] = report.written
+    say(f"--upload-learned: {len(report.written)} parameters mapped ({lr.mapping}) and uploaded "
+        "(verified); the next flight flies them in PX4's own position controller")
