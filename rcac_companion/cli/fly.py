@@ -95,6 +95,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     fly.set_defaults(func=cmd_fly)
 
 
+DEFAULT_R_THETA_SCALE = 10.0
+
+
 def add_learning_arguments(fly: argparse.ArgumentParser) -> None:
     """``--learn-in-flight`` and its options (rcac_companion.flight.inflight_learning)."""
     g = fly.add_argument_group("learning in flight")
@@ -109,6 +112,9 @@ def add_learning_arguments(fly: argparse.ArgumentParser) -> None:
     g.add_argument("--learn-hyperparameters", default="default", metavar="NAME|PATH",
                    help="CT-RCAC hyperparameters of the x, y, z loops (default: the default "
                    "preset)")
+    g.add_argument("--learn-r-theta-scale", type=positive_number, default=DEFAULT_R_THETA_SCALE,
+                   metavar="X", help="R_theta of the flight = X times the hyperparameters' "
+                   f"(the prior's weight on the start gains; default {DEFAULT_R_THETA_SCALE:g})")
     g.add_argument("--no-adapt", action="store_true",
                    help="with --learn-in-flight: fly the law with the start gains, no adaptation")
     g.add_argument("--upload-learned", action="store_true",
@@ -151,7 +157,8 @@ def learning_request(args: argparse.Namespace, vehicle, source):
     return InFlightLearning(start, load_hyperparameters(args.learn_hyperparameters), limits,
                             learn=not args.no_adapt, upload_learned=args.upload_learned,
                             mapping=args.mapping, clamp=args.clamp,
-                            min_phase_margin_deg=args.min_phase_margin)
+                            min_phase_margin_deg=args.min_phase_margin,
+                            r_theta_scale=args.learn_r_theta_scale)
 
 
 def cmd_fly(args: argparse.Namespace) -> int:

@@ -220,9 +220,14 @@ class InFlightRCAC:
         hyperparameters: a :class:`~rcac_companion.learning.hyperparameters.Hyperparameters`
             (its x, y, z loops are used).
         theta0: (3, 3) start gains, the prior's centre.
+        r_theta_scale: R_theta of the flight = this x the hyperparameters' (the presets'
+            R_theta are for a run from zero; a flight from gains that fly needs the data
+            to show more before they move).
     """
 
-    def __init__(self, hyperparameters, theta0) -> None:
+    def __init__(self, hyperparameters, theta0, r_theta_scale: float = 1.0) -> None:
+        if not (math.isfinite(r_theta_scale) and r_theta_scale > 0.0):
+            raise RcacError(f"R_theta scale must be positive, got {r_theta_scale:g}")
         self.theta0 = np.asarray(theta0, dtype=float).reshape(3, 3).copy()
         self.loops = []
         for name in OUTER:
@@ -230,28 +235,37 @@ class InFlightRCAC:
             real = realize_filter(hp.gf_num, hp.gf_den)
             self.loops.append({
                 "a": real.a, "b": real.b, "c": real.c, "r_z": float(hp.r_z),
-                "r_theta": np.asarray(hp.r_theta, dtype=float),
+                "r_theta": r_theta_scale * np.asarray(hp.r_theta, dtype=float),
                 "xf": np.zeros((real.order, 4)),  # filter states of Phi (3) and u
                 "info": np.zeros((3, 3)), "beta": np.zeros(3),
             })
-        self._disc: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+        # exp(A h) = V diag(exp(lambda h)) V^-1 (the filters' poles are distinct and stable,
+        # so A is invertible and B_d = A^-1 (A_d - I) b): no matrix exponential per tick;
+        # repeated poles take scipy's expm, imported here, before the flight
+        self._modes = []
+        for lp in self.loops:
+            lam, vec = np.linalg.eig(lp["a"])
+            distinct = lam.size == np.unique(np.round(lam, 9)).size
+            if distinct and np.linalg.cond(vec) < 1e8:
+                self._modes.append((lam, vec, np.linalg.inv(vec), np.linalg.inv(lp["a"])))
+            else:
+                from scipy.linalg import expm
+
+                self._modes.append(expm)
         self.time_s = 0.0
 
     def _discrete(self, i: int, h: float) -> tuple[np.ndarray, np.ndarray]:
-        key = (i, round(h, 6))
-        got = self._disc.get(key)
-        if got is None:
-            from scipy.linalg import expm
-
-            lp = self.loops[i]
+        """(A_d, B_d) of loop ``i``'s filter for a hold of ``h`` [s] (exact)."""
+        lp, mode = self.loops[i], self._modes[i]
+        if callable(mode):
             n = lp["a"].shape[0]
             m = np.zeros((n + 1, n + 1))
             m[:n, :n], m[:n, n] = lp["a"] * h, lp["b"] * h
-            e = expm(m)
-            got = (e[:n, :n], e[:n, n])
-            if len(self._disc) < 64:
-                self._disc[key] = got
-        return got
+            e = mode(m)
+            return e[:n, :n], e[:n, n]
+        lam, vec, inv, a_inv = mode
+        ad = np.real(vec @ np.diag(np.exp(lam * h)) @ inv)
+        return ad, a_inv @ ((ad - np.eye(ad.shape[0])) @ lp["b"])
 
     def advance(self, h: float, z, phi, u) -> None:
         """Integrate over ``h`` [s] with ``z`` (3,), ``phi`` (3, 3) and ``u`` (3,) held."""
@@ -302,6 +316,7 @@ class LearningConfig:
     learn: bool = True
     vehicle_name: str = ""
     hover_from: str = "MPC_THR_HOVER"
+    r_theta_scale: float = 1.0
 
 
 @dataclass
@@ -324,7 +339,7 @@ class InFlightLearningFlight(OffboardFlight):
         start = config.start.values
         self.law = OuterLaw(start[:3], config.start.options, config.mass_kg,
                             config.gravity_m_s2, config.hover, config.limits.max_tilt_deg)
-        self.rcac = InFlightRCAC(config.hyperparameters, start[:3])
+        self.rcac = InFlightRCAC(config.hyperparameters, start[:3], config.r_theta_scale)
         self.supervisor = Supervisor(start[:3], config.limits)
         self.record = LearningRecord()
         self._last_t: float | None = None
@@ -398,8 +413,10 @@ class InFlightLearningFlight(OffboardFlight):
             "learned_s": self.rcac.time_s,
             "supervisor_breach": self.supervisor.breach,
             "max_setpoint_gap_s": self.supervisor.max_gap_seen_s,
+            "max_gain_rate_fraction": self.supervisor.max_rate_fraction,
             "hover": self.config.hover,
             "hover_from": self.config.hover_from,
+            "r_theta_scale": self.config.r_theta_scale,
             "limits": self.config.limits.as_dict(),
         }
 
@@ -424,6 +441,7 @@ def learned_gains_provenance(flight: InFlightLearningFlight, result: str, record
         "start_gains": cfg.start.label,
         "learned_s": flight.rcac.time_s,
         "hyperparameters": cfg.hyperparameters.as_dict(),
+        "r_theta_scale": cfg.r_theta_scale,
         "supervisor": cfg.limits.as_dict(),
         "supervisor_breach": flight.supervisor.breach or "",
     }
@@ -450,6 +468,7 @@ class InFlightLearning:
     mapping: str = "matched"
     clamp: bool = False
     min_phase_margin_deg: float = 45.0
+    r_theta_scale: float = 1.0
     flight: InFlightLearningFlight | None = None
 
 
@@ -466,12 +485,13 @@ async def learning_flight(req, ap, observers, stop, display) -> InFlightLearning
         hover, hover_from = vehicle.hover_thrust_fraction, f"the profile {vehicle.name!r}"
     config = LearningConfig(lr.start, lr.hyperparameters, vehicle.mass_kg,
                             vehicle.gravity_m_s2, float(hover), lr.limits, lr.learn,
-                            vehicle.name, hover_from)
+                            vehicle.name, hover_from, lr.r_theta_scale)
     flight = InFlightLearningFlight(ap, req.plan, config, observers, stop, display)
     lr.flight = flight
     req.say(f"learning in flight: outer loops on the companion at {req.plan.rate_hz:g} Hz from "
             f"{lr.start.label} (hover thrust {hover:.3f} from {hover_from}); CT-RCAC "
-            f"{'on' if lr.learn else 'off'} ({lr.hyperparameters.name})")
+            f"{'on' if lr.learn else 'off'} ({lr.hyperparameters.name}, R_theta x"
+            f"{lr.r_theta_scale:g})")
     return flight
 
 

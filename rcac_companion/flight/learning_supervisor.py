@@ -47,9 +47,9 @@ class SupervisorLimits:
     """The supervisor's limits (module docstring); units in the names."""
 
     gain_rel: float = 0.5
-    gain_abs: float = 0.05
+    gain_abs: float = 0.2
     rate_rel: float = 0.25
-    rate_abs: float = 0.02
+    rate_abs: float = 0.1
     max_tilt_deg: float = 30.0
     thrust_min: float = 0.08
     thrust_max: float = 0.92
@@ -97,6 +97,7 @@ class Supervisor:
         self.last_setpoint_t: float | None = None
         self.ticks = 0
         self.max_gap_seen_s = 0.0
+        self.max_rate_fraction = 0.0  # the largest |rate| / rate bound seen, over all gains
         self.breach: str | None = None
 
     def gains(self, t_s: float, theta) -> str | None:
@@ -121,6 +122,8 @@ class Supervisor:
             dt = t_s - self._prev[0]
             if dt > 0.0:
                 rate = np.abs(th - self._prev[1]) / dt
+                self.max_rate_fraction = max(self.max_rate_fraction,
+                                             float(np.max(rate / self.rate_bound)))
                 fast = np.nonzero(rate > self.rate_bound)[0]
                 if fast.size:
                     i = int(fast[0])
