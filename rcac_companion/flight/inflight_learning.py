@@ -23,10 +23,12 @@ per outer loop (z = y - r, Phi = [e, e_v, int e_v], the applied u; G_f, R_z and 
 a hyperparameter preset or file, x, y, z loops), during the mission only. Discretized as
 follows: between two setpoint ticks the measured signals (Phi, u and z of the earlier tick)
 are held (zero-order hold, as the autopilot holds the setpoint); over the measured interval h
-the filter G_f is integrated exactly (the matrix exponential of its realization), and the
-information integrals ``int Phi_f' R_z Phi_f`` and ``int Phi_f' R_z (z - u_f)`` by the
-trapezoid rule on the filter's outputs at both ends. The gains are the minimizer of the
-paper's cost with the prior centred on the start gains instead of zero,
+the filter G_f is integrated exactly (the matrix exponential of its realization, through its
+modes), and the information integrals ``int Phi_f' R_z Phi_f`` and ``int Phi_f' R_z (z - u_f)``
+by Simpson's rule on the filter's exact outputs at both ends and the middle
+(tests/test_inflight_learning.py checks it against CT-RCAC's ODE integrated finely). The
+gains are the minimizer of the paper's cost with the prior centred on the start gains
+instead of zero,
 
     J(theta) = int zhat' R_z zhat + (theta - theta0)' R_theta (theta - theta0),
     theta* = (R_theta + int Phi_f' R_z Phi_f)^-1 (R_theta theta0 - int Phi_f' R_z (z - u_f)),
@@ -214,7 +216,8 @@ class OuterLaw:
 
 # ---------------------------------------------------------------- the adaptation
 class InFlightRCAC:
-    """CT-RCAC of the three outer loops, discretized for held signals (module docstring).
+    """CT-RCAC of the three outer loops, discretized for held signals (module docstring):
+    about 0.13 ms a tick for the three loops.
 
     Args:
         hyperparameters: a :class:`~rcac_companion.learning.hyperparameters.Hyperparameters`
@@ -273,14 +276,18 @@ class InFlightRCAC:
             return
         for i, lp in enumerate(self.loops):
             ad, bd = self._discrete(i, h)
+            am, bm = self._discrete(i, 0.5 * h)
             v = np.array([phi[i][0], phi[i][1], phi[i][2], u[i]])
-            f0 = lp["c"] @ lp["xf"]
-            lp["xf"] = ad @ lp["xf"] + np.outer(bd, v)
-            f1 = lp["c"] @ lp["xf"]
-            rz = lp["r_z"]
-            p0, p1 = f0[:3], f1[:3]
-            lp["info"] += 0.5 * h * rz * (np.outer(p0, p0) + np.outer(p1, p1))
-            lp["beta"] += 0.5 * h * rz * (p0 * (z[i] - f0[3]) + p1 * (z[i] - f1[3]))
+            c, xf = lp["c"], lp["xf"]
+            f0 = c @ xf
+            fm = c @ (am @ xf + np.outer(bm, v))
+            lp["xf"] = ad @ xf + np.outer(bd, v)
+            f1 = c @ lp["xf"]
+            w = h / 6.0 * lp["r_z"]  # Simpson's rule on the filter's outputs
+            lp["info"] += w * (np.outer(f0[:3], f0[:3]) + 4.0 * np.outer(fm[:3], fm[:3])
+                               + np.outer(f1[:3], f1[:3]))
+            lp["beta"] += w * (f0[:3] * (z[i] - f0[3]) + 4.0 * fm[:3] * (z[i] - fm[3])
+                               + f1[:3] * (z[i] - f1[3]))
         self.time_s += h
 
     def gains(self) -> np.ndarray:
@@ -551,3 +558,16 @@ async def finish_learning(req, params, outcome, summary: dict, say) -> None:
     summary["learned_uploaded"] = report.written
     say(f"--upload-learned: {len(report.written)} parameters mapped ({lr.mapping}) and uploaded "
         "(verified); the next flight flies them in PX4's own position controller")
+
+
+def read_outer_gains(recording: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The gains over time of a learning flight's recording: (t [s], (n, 9) gains)."""
+    from rcac_companion.records.mcap_reader import sample_columns
+    from rcac_companion.records.mcap_scan import scan_mcap
+    from rcac_companion.records.recorder import FlightRecorder
+
+    topic = "/samples/outer_gains"
+    keys = tuple(k for k, _ in FlightRecorder.OUTER_GAINS_COLUMNS)
+    cols = sample_columns(scan_mcap(Path(recording), [topic]), topic, keys)
+    return cols["t_s"], np.column_stack([cols[k] for k in keys[1:]]) if cols["t_s"].size \
+        else np.empty((0, 9))

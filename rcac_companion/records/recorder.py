@@ -265,6 +265,32 @@ class FlightRecorder:
         self._writer.add_metadata("scoring", {"start_s": repr(float(start_s)),
                                               "end_s": repr(float(end_s))})
 
+    # -- in-flight learning (fly --learn-in-flight) ----------------------------------------
+
+    OUTER_GAINS_COLUMNS = (
+        ("t_s", "vehicle time since the recorder started [s]"),
+        *((f"{loop}_{g}", f"outer loop {loop} gain {g} applied (SI: k_p1 1/s, k_p2 N/(m/s), "
+           f"k_i N/m)") for loop in ("x", "y", "z") for g in ("k_p1", "k_p2", "k_i")),
+    )
+
+    def outer_gains(self, t_s: float, gains: Vector) -> None:
+        """The 9 outer gains [x, y, z] x [k_p1, k_p2, k_i] applied at ``t_s`` [s]
+        (``/samples/outer_gains``, registered on first use: other recordings do not carry
+        it)."""
+        topic = "/samples/outer_gains"
+        if topic not in self._samples:
+            name = "rcac.OuterGainSamples"
+            sid = self._writer.register_schema(name, "jsonschema", json.dumps(
+                fmt._samples_schema(name, self.OUTER_GAINS_COLUMNS)).encode())
+            self._samples[topic] = _SampleChannel(
+                self._writer.register_channel(topic, "json", sid),
+                tuple(k for k, _ in self.OUTER_GAINS_COLUMNS))
+        g = tuple(float(v) for v in gains)
+        if len(g) != 9:
+            raise ValueError(f"{topic}: 9 gains, got {len(g)}")
+        self._add(topic, (self._time(t_s), *g))
+        self._tick()
+
     # -- life cycle ------------------------------------------------------------------------
 
     def flush(self) -> None:

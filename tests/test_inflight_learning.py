@@ -1,0 +1,358 @@
+"""Learning in flight (``fly --learn-in-flight``): the outer law, CT-RCAC as discretized for the
+flight, the supervisor (pure), and flights over real MAVSDK on UDP loopback against the
+simulated vehicle (in a thread of the test process; the app in its own process)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rcac_companion.errors import RcacError
+from rcac_companion.flight.inflight_learning import (
+    InFlightRCAC,
+    OuterLaw,
+    baseline_gains,
+    read_outer_gains,
+    start_gains,
+    tilt_deg,
+)
+from rcac_companion.flight.learning_supervisor import Supervisor, SupervisorLimits
+from rcac_companion.gains import GainSet, load_gains, save_gains
+from rcac_companion.learning.controller import ControllerOptions
+from rcac_companion.learning.hyperparameters import load_hyperparameters
+from rcac_companion.learning.rcac import CTRCAC
+from sim.vehicles import X500
+from sim_helpers import api_url, running_vehicle
+
+SPEED = 5.0  # the law runs in this process at 50 Hz of flight time: 250 Hz of wall time
+START = np.array([[1.8, 2.5, 0.25], [1.8, 2.45, 0.19], [1.8, 2.7, -0.035]])
+
+
+@pytest.fixture(scope="module")
+def x500_gains(tmp_path_factory):
+    """The sim-learned helix gains for the x500 (``learn --vehicle x500``)."""
+    from rcac_companion.learning.learn import learn_gains
+    from rcac_companion.missions import load_mission
+
+    _, gains = learn_gains(load_mission("helix"), load_hyperparameters("default"), X500)
+    return save_gains(gains, tmp_path_factory.mktemp("gains") / "x500-helix.toml")
+
+
+# ---------------------------------------------------------------- the law and the RCAC
+def test_the_law_hovers_level_at_the_hover_thrust_and_leans_towards_the_reference():
+    law = OuterLaw(START, ControllerOptions(), X500.mass_kg, X500.gravity_m_s2, 0.6, 30.0)
+    cmd = law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), np.zeros(3), np.zeros(3),
+                   0.0)
+    assert cmd.thrust == pytest.approx(0.6) and cmd.roll == 0.0 and cmd.pitch == 0.0
+    # reference 0.5 m north: pitch nose down (negative) to accelerate north, more thrust
+    cmd = law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), np.array([0.5, 0, 0]),
+                   np.zeros(3), 0.0)
+    assert cmd.pitch < 0.0 and abs(cmd.roll) < 1e-12 and cmd.thrust > 0.6
+    # z = y - r, Phi = [e, e_v, int e_v] as the learning run's
+    assert cmd.z[0] == pytest.approx(-0.5) and cmd.phi[0, 0] == pytest.approx(0.5)
+    assert cmd.phi[0, 2] == pytest.approx(0.0) and law.integral[0] == pytest.approx(
+        0.02 * START[0, 0] * 0.5)
+    # a reference far away: the commanded tilt stays at the limit
+    cmd = law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), np.array([50.0, 0, 0]),
+                   np.zeros(3), 0.0)
+    assert math.degrees(abs(cmd.pitch)) == pytest.approx(30.0)
+    assert tilt_deg(cmd.quaternion) == pytest.approx(30.0)
+
+
+def test_inflight_rcac_from_zero_is_ct_rcac_on_held_signals():
+    """With theta0 = 0 and R_theta as given, the discretized RCAC (exact filter, the
+    information by Simpson) is CT-RCAC integrated finely with the same held signals."""
+    hp = load_hyperparameters("default")
+    fl = InFlightRCAC(hp, np.zeros((3, 3)))
+    rng = np.random.default_rng(3)
+    loops = [CTRCAC(3, hp.loops[k].gf_num, hp.loops[k].gf_den, hp.loops[k].r_z,
+                    hp.loops[k].r_theta) for k in ("x", "y", "z")]
+    states = [c.initial_state() for c in loops]
+    h, fine = 0.02, 200
+    for _ in range(100):
+        z, phi, u = rng.normal(size=3) * 0.1, rng.normal(size=(3, 3)) * 0.1, rng.normal(size=3)
+        fl.advance(h, z, phi, u)
+        for i, c in enumerate(loops):
+            for _ in range(fine):  # RK4 of the ODE with the signals held
+                s = states[i]
+                k1 = c.derivative(s, z[i], phi[i], u[i])
+                k2 = c.derivative(s + 0.5 * h / fine * k1, z[i], phi[i], u[i])
+                k3 = c.derivative(s + 0.5 * h / fine * k2, z[i], phi[i], u[i])
+                k4 = c.derivative(s + h / fine * k3, z[i], phi[i], u[i])
+                states[i] = s + h / fine / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    want = np.array([c.gains(s) for c, s in zip(loops, states)])
+    got = fl.gains()
+    assert np.allclose(got, want, rtol=1e-4, atol=1e-9), (got, want)
+    assert fl.time_s == pytest.approx(2.0)
+
+
+def test_inflight_rcac_starts_at_the_start_gains_and_moves_less_with_a_heavier_prior():
+    hp = load_hyperparameters("default")
+    light, heavy = InFlightRCAC(hp, START), InFlightRCAC(hp, START, r_theta_scale=100.0)
+    assert np.array_equal(light.gains(), START)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        args = (rng.normal(size=3) * 0.05, rng.normal(size=(3, 3)) * 0.05, rng.normal(size=3))
+        light.advance(0.02, *args)
+        heavy.advance(0.02, *args)
+    assert np.abs(heavy.gains() - START).max() < np.abs(light.gains() - START).max()
+
+
+def test_start_gains_baseline_and_files():
+    b = start_gains("baseline", X500)
+    assert b.values.shape == (6, 3) and np.all(b.values[:3, :2] > 0) and b.label == "baseline"
+    assert np.array_equal(b.values, baseline_gains(X500))
+
+
+def test_start_gains_for_another_vehicle_or_that_do_not_fly_are_refused(tmp_path):
+    values = np.vstack([START, np.ones((3, 3))])
+    other = save_gains(GainSet(values, {"vehicle": {"name": "paper"}}), tmp_path / "p.toml")
+    with pytest.raises(RcacError, match="learned for the vehicle 'paper'"):
+        start_gains(other, X500)
+    values[0, 1] = -1.0
+    bad = save_gains(GainSet(values, {"vehicle": {"name": "x500"}}), tmp_path / "b.toml")
+    with pytest.raises(RcacError, match="must be positive"):
+        start_gains(bad, X500)
+
+
+# ---------------------------------------------------------------- the supervisor
+def test_supervisor_passes_calm_ticks_and_gains_within_bounds():
+    sup = Supervisor(START)
+    for k in range(50):
+        t = 0.02 * k
+        assert sup.gains(t, START * (1 + 0.001 * k)) is None
+        assert sup.tick(t, 2.0, 0.6, 0.1, 0.01) is None
+    assert sup.breach is None and sup.max_gap_seen_s == pytest.approx(0.02)
+
+
+@pytest.mark.parametrize("change, reason", [
+    (lambda g: g.__setitem__((0, 0), 1.8 * 1.6), "gain x.k_p1 = 2.88 left its bound"),
+    (lambda g: g.__setitem__((2, 2), 0.5), "gain z.k_i = 0.5 left its bound"),
+    (lambda g: g.__setitem__((1, 2), np.nan), "gains not finite: y.k_i"),
+])
+def test_supervisor_gain_bounds(change, reason):
+    g = START.copy()
+    change(g)
+    assert Supervisor(START).gains(0.0, g).startswith(reason)
+
+
+def test_supervisor_gain_rate_and_sign():
+    sup = Supervisor(START, SupervisorLimits(gain_rel=5.0, gain_abs=5.0))
+    assert sup.gains(0.0, START) is None
+    g = START.copy()
+    g[1, 1] += 0.02  # 1.0 /s over 0.02 s: the bound is 0.25 x 2.45 = 0.61 /s
+    assert "y.k_p2 changing at 1/s, above its rate bound 0.613/s" in sup.gains(0.02, g)
+    sup = Supervisor(START, SupervisorLimits(gain_rel=5.0, gain_abs=5.0))
+    g = START.copy()
+    g[2, 0] = -0.1
+    assert "z.k_p1 = -0.1 changed sign" in sup.gains(0.0, g)
+
+
+@pytest.mark.parametrize("tick, reason", [
+    ((0.5, 40.0, 0.6, 0.1, 0.01), "tilt 40.0 deg above 30 deg"),
+    ((0.5, 2.0, 0.95, 0.1, 0.01), "thrust 0.950 outside [0.08, 0.92]"),
+    ((0.5, 2.0, 0.05, 0.1, 0.01), "thrust 0.050 outside"),
+    ((0.5, 2.0, 0.6, 1.2, 0.01), "tracking error 1.20 m above 1 m"),
+    ((0.5, 2.0, 0.6, 0.1, 0.5), "watchdog: the position estimate is 0.500 s old"),
+    ((0.9, 2.0, 0.6, 0.1, 0.01), "watchdog: 0.500 s since the last setpoint (limit 0.3 s)"),
+    ((0.5, float("nan"), 0.6, 0.1, 0.01), "tilt not finite"),
+])
+def test_supervisor_tick_bounds(tick, reason):
+    sup = Supervisor(START)
+    assert sup.tick(0.4, 2.0, 0.6, 0.1, 0.01) is None
+    assert sup.tick(*tick).startswith(reason)
+    assert sup.breach.startswith(reason)
+
+
+def test_supervisor_limits_refuse_nonsense():
+    with pytest.raises(RcacError, match="max_gap_s must be positive"):
+        SupervisorLimits(max_gap_s=0.0)
+    with pytest.raises(RcacError, match="thrust bounds"):
+        SupervisorLimits(thrust_min=0.9, thrust_max=0.5)
+
+
+# ---------------------------------------------------------------- flights
+def fly(args, tmp_path, timeout=240):
+    """``rcac-companion fly ... --json`` in its own process: (code, summary, stderr)."""
+    env = dict(os.environ, RCAC_COMPANION_LOGS=str(tmp_path / "logs"))
+    proc = subprocess.run([sys.executable, "-m", "rcac_companion.cli", "fly", *args, "--json"],
+                          capture_output=True, text=True, timeout=timeout, env=env)
+    doc = json.loads(proc.stdout) if proc.stdout.strip() else None
+    return proc.returncode, doc, proc.stderr
+
+
+def learning_args(v, gains, *more):
+    return ["helix", "--gains", str(gains), "--clamp", "--connect", api_url(v),
+            "--speed-factor", str(SPEED), "--learn-in-flight", "--duration", "40",
+            "--learn-watchdog", "0.5", *more]
+
+
+def outer_relative_change(start, final, floor=0.2):
+    """Per gain |final - start| / max(|start|, floor): a gain near zero (z's k_i, -0.03)
+    is measured against the floor, not its own size."""
+    start, final = np.asarray(start), np.asarray(final)
+    return np.abs(final - start) / np.maximum(np.abs(start), floor)
+
+
+@pytest.mark.slow
+def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified(
+        x500_gains, tmp_path):
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=4) as v:
+        code0, fixed, err0 = fly(learning_args(v, x500_gains, "--no-adapt"), tmp_path)
+    assert code0 == 0, err0[-3000:]
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=4) as v:
+        code, doc, err = fly(learning_args(v, x500_gains, "--upload-learned"), tmp_path)
+        assert code == 0, err[-3000:]
+        on_vehicle = {n: float(v.table[n]) for n in doc["learned_uploaded"]}
+    assert doc["result"] == "completed" and fixed["result"] == "completed"
+    learn = doc["learning"]
+    # tracking no worse than the same gains flown without learning (same seed), within noise
+    h, h0 = doc["rms"]["horizontal"], fixed["rms"]["horizontal"]
+    assert h <= 1.1 * h0 + 0.005, (h, h0)
+    assert h < 0.15
+    # the gains moved, and stayed within 20 % of the start
+    rel = outer_relative_change(learn["start_outer"], learn["final_outer"])
+    assert 0.0 < rel.max() <= 0.2, rel
+    assert learn["learned_s"] == pytest.approx(40.0, abs=0.5)
+    assert learn["supervisor_breach"] is None and fixed["learning"]["max_relative_change"] == 0
+    # the gains over time in the recording, the last row the final gains
+    t, g = read_outer_gains(Path(doc["recording"]))
+    assert len(t) >= 0.9 * 40 * 50 and np.allclose(g[-1], np.ravel(learn["final_outer"]))
+    assert np.allclose(g[0], np.ravel(learn["start_outer"]), rtol=1e-3)
+    # the gains file beside the recording, with provenance
+    path = Path(doc["learned_gains"])
+    assert path.parent == Path(doc["recording"]).parent and path.name.endswith(
+        "-inflight-gains.toml")
+    saved = load_gains(path)
+    assert np.allclose(saved.values[:3], learn["final_outer"])
+    assert np.allclose(saved.values[3:], load_gains(x500_gains).values[3:])
+    prov = saved.provenance
+    assert prov["complete"] and prov["vehicle"]["name"] == "x500"
+    assert prov["flight"] == doc["recording"] and prov["created_utc"]
+    # uploaded (verified): what is on the vehicle is the mapping of the learned gains
+    from rcac_companion.transfer.px4_mapping import gains_to_px4, with_phase_margin
+
+    mapped = with_phase_margin(gains_to_px4(saved.values, X500, clamp=True), X500)
+    assert on_vehicle and all(on_vehicle[n] == pytest.approx(mapped.values[n], rel=1e-5)
+                              for n in on_vehicle)
+    assert "--upload-learned: " in err and "uploaded (verified)" in err
+
+
+def bad_hyperparameters(tmp_path) -> Path:
+    """The default preset with R_theta 1e-4 and R_z 1e6 on the outer loops: the gains leap."""
+    text = (Path(__file__).resolve().parents[1] / "rcac_companion" / "presets"
+            / "default.toml").read_text()
+    text = text.replace("r_theta = 3e3", "r_theta = 1e-4").replace("r_theta = 1e2",
+                                                                   "r_theta = 1e-4")
+    for loop in ("x", "y", "z"):
+        head = f"[loops.{loop}]"
+        i = text.index(head)
+        j = text.index("r_z = 1e4", i)
+        text = text[:j] + "r_z = 1e6" + text[j + len("r_z = 1e4"):]
+    path = tmp_path / "diverge.toml"
+    path.write_text(text)
+    return path
+
+
+def box_excursion(recording: Path, abort_t: float) -> tuple[float, float]:
+    """Largest horizontal (|north|, |east|) excursion from the last setpoint sent, over the
+    whole offboard flight and the Hold and landing after, and the largest vertical one until
+    the abort (after it the vehicle lands) [m]."""
+    from rcac_companion.records.mcap_format import SETPOINT_COLUMNS, STATE_COLUMNS
+    from rcac_companion.records.mcap_reader import sample_columns
+    from rcac_companion.records.mcap_scan import scan_mcap
+
+    scan = scan_mcap(recording, ["/samples/state", "/samples/setpoint"])
+    st = sample_columns(scan, "/samples/state", tuple(k for k, _ in STATE_COLUMNS))
+    sp = sample_columns(scan, "/samples/setpoint", tuple(k for k, _ in SETPOINT_COLUMNS))
+    after = st["t_s"] >= sp["t_s"][0]
+    idx = np.clip(np.searchsorted(sp["t_s"], st["t_s"][after], side="right") - 1, 0, None)
+    d = np.column_stack([st[k][after] - sp[k][idx] for k in ("x_m", "y_m", "z_m")])
+    before = st["t_s"][after] <= abort_t
+    return float(np.abs(d[:, :2]).max()), float(np.abs(d[before, 2]).max())
+
+
+@pytest.mark.slow
+def test_a_diverging_learning_run_is_caught_inside_the_2_m_box_and_uploads_nothing(
+        x500_gains, tmp_path):
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=5) as v:
+        code, doc, err = fly(learning_args(
+            v, x500_gains, "--upload-learned", "--learn-r-theta-scale", "1",
+            "--learn-hyperparameters", str(bad_hyperparameters(tmp_path))), tmp_path)
+        uploaded_xy = float(v.table["MPC_XY_P"])
+    assert code != 0 and doc["result"] == "aborted"
+    assert doc["reason"].startswith("supervisor: gain "), doc["reason"]
+    assert doc["landed"] and doc["disarmed"] and not doc["link_lost"]
+    abort = next(e["t_s"] for e in doc["events"] if e["text"].startswith("abort: supervisor"))
+    horizontal, vertical = box_excursion(Path(doc["recording"]), abort)
+    assert horizontal < 2.0 and vertical < 2.0, (horizontal, vertical)
+    assert doc["learned_uploaded"] == {}
+    assert "--upload-learned: nothing uploaded (the flight did not complete)" in err
+    path = Path(doc["learned_gains"])
+    assert path.name.endswith("-inflight-gains-partial.toml")
+    assert not load_gains(path).provenance["complete"]
+    # the vehicle keeps what fly uploaded before the flight (the sim-learned mapping)
+    from rcac_companion.transfer.px4_mapping import gains_to_px4, with_phase_margin
+
+    flown = with_phase_margin(gains_to_px4(load_gains(x500_gains).values, X500, clamp=True),
+                              X500)
+    assert uploaded_xy == pytest.approx(flown.values["MPC_XY_P"], rel=1e-5)
+
+
+def wait_until(cond, timeout_s):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.slow
+def test_a_link_drop_mid_learning_saves_partial_gains_and_uploads_nothing(x500_gains,
+                                                                          tmp_path):
+    from sim.mavlink_link import LinkFaults
+    from sim.px4_commander import Mode
+
+    env = dict(os.environ, RCAC_COMPANION_LOGS=str(tmp_path / "logs"))
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
+        v.table.set("COM_DL_LOSS_T", 5)
+        before = float(v.table["MPC_XY_P"])
+        proc = subprocess.Popen([sys.executable, "-m", "rcac_companion.cli", "fly",
+                                 *learning_args(v, x500_gains, "--upload-learned"), "--json"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=env)
+        assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
+        t_offboard = v.time_s
+        assert wait_until(lambda: v.time_s > t_offboard + 15.0, 60.0)  # into the mission
+        for link in v.links.values():  # cut, both ways, for good
+            link.faults = LinkFaults(cut_at_s=v.time_s)
+        try:
+            out, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+            raise AssertionError(err[-3000:]) from None
+        assert wait_until(lambda: not v.commander.s.armed, 120.0)  # PX4's failsafe lands
+        after = float(v.table["MPC_XY_P"])
+    doc = json.loads(out)
+    assert proc.returncode != 0 and doc["result"] == "aborted", err[-3000:]
+    learn = doc["learning"]
+    assert learn["learned_s"] > 3.0
+    path = Path(doc["learned_gains"])
+    assert path.name.endswith("-inflight-gains-partial.toml") and path.exists()
+    saved = load_gains(path)
+    assert not saved.provenance["complete"]
+    assert np.allclose(saved.values[:3], learn["final_outer"])
+    assert doc["learned_uploaded"] == {}
+    assert "--upload-learned: nothing uploaded" in err
+    assert after == before or after == pytest.approx(
+        float(json.loads(json.dumps(doc["uploaded"]))["MPC_XY_P"]), rel=1e-5)
