@@ -332,7 +332,7 @@ def test_a_link_drop_mid_learning_saves_partial_gains_and_uploads_nothing(x500_g
                                 env=env)
         assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
         t_offboard = v.time_s
-        assert wait_until(lambda: v.time_s > t_offboard + 15.0, 60.0)  # into the mission
+        assert wait_until(lambda: v.time_s > t_offboard + 20.0, 60.0)  # into the mission
         for link in v.links.values():  # cut, both ways, for good
             link.faults = LinkFaults(cut_at_s=v.time_s)
         try:
@@ -346,7 +346,7 @@ def test_a_link_drop_mid_learning_saves_partial_gains_and_uploads_nothing(x500_g
     doc = json.loads(out)
     assert proc.returncode != 0 and doc["result"] == "aborted", err[-3000:]
     learn = doc["learning"]
-    assert learn["learned_s"] > 3.0
+    assert learn["learned_s"] > 3.0, (doc["reason"], doc["events"])
     path = Path(doc["learned_gains"])
     assert path.name.endswith("-inflight-gains-partial.toml") and path.exists()
     saved = load_gains(path)
