@@ -65,6 +65,7 @@ OUTER = ("x", "y", "z")
 THRUST_CLIP = (0.02, 0.98)  # the normalized thrust sent is clipped here (the supervisor
 # aborts well inside: SupervisorLimits.thrust_min/max)
 
+RELATIVE_FLOOR = 0.2  # gain units (SI): see InFlightLearningFlight.report
 _ppi = ppi_loop.py_func
 _force_to_attitude = force_to_attitude.py_func
 
@@ -410,12 +411,16 @@ class InFlightLearningFlight(OffboardFlight):
         start = self.config.start.values[:3]
         final = self.law.gains
         rel = np.abs(final - start) / np.maximum(np.abs(start), 1e-9)
+        # against max(|start|, RELATIVE_FLOOR): a gain near zero (a k_i of -0.03) is measured
+        # against the floor, not its own size
+        rel_floor = np.abs(final - start) / np.maximum(np.abs(start), RELATIVE_FLOOR)
         return {
             "learn": self.config.learn,
             "start_gains": self.config.start.label,
             "start_outer": start.tolist(),
             "final_outer": final.tolist(),
             "max_relative_change": float(rel.max()),
+            "max_change_floored": float(rel_floor.max()),
             "learned_ticks": self.learned_ticks,
             "learned_s": self.rcac.time_s,
             "supervisor_breach": self.supervisor.breach,
@@ -533,7 +538,8 @@ async def finish_learning(req, params, outcome, summary: dict, say) -> None:
         summary["learned_gains"] = str(path)
         say(f"learned gains{'' if complete else ' (partial: the flight did not complete)'}: "
             f"{path} (outer gains moved at most "
-            f"{100 * summary['learning']['max_relative_change']:.1f} % from the start)")
+            f"{100 * summary['learning']['max_change_floored']:.1f} % from the start, against "
+            f"max(|start|, {RELATIVE_FLOOR:g}))")
     except (OSError, RcacError) as exc:
         summary["learned_gains"] = None
         say(f"the learned gains could not be written: {exc}")
