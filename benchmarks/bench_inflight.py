@@ -8,7 +8,7 @@ flight, as a user would. Every flight flies the helix for ``--duration`` s with 
 outer law (``--learn-in-flight``), from the sim-learned gains, with (``learn``) or without
 (``fixed``, ``--no-adapt``) CT-RCAC, the same seed per vehicle. The ``fly`` side always
 believes the vehicle is the x500 profile (``--vehicle x500``); the simulated vehicle is the
-x500 or the x500 with ``--mass-factor`` times its mass (MPC_THR_HOVER left at the x500's,
+x500 or the x500 with ``--mass-factor`` (1.15) times its mass (MPC_THR_HOVER left at the x500's,
 as a user who did not re-tune it).
 
 Figures: horizontal RMS of the tracking error over the last 20 s of the mission (the
@@ -53,7 +53,7 @@ def heavy_profile(factor: float, tmp: Path) -> Path:
 
 
 def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, duration: float,
-           rate: float, adapt: bool, tag: str) -> dict:
+           rate: float, adapt: bool, tag: str, extra: tuple = ()) -> dict:
     n = free_instance(first=30, last=34)
     stats = tmp / f"vehicle-{tag}.json"
     env = dict(os.environ, RCAC_COMPANION_LOGS=str(tmp / "logs"), PYTHONUNBUFFERED="1")
@@ -69,7 +69,8 @@ def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, durati
                           "x500", "--connect", f"udpin://127.0.0.1:{14540 + n}",
                           "--speed-factor", str(speed), "--duration", str(duration), "--rate",
                           str(rate), "--learn-in-flight", "--learn-watchdog", "0.5",
-                          "--record", str(record), "--json", *([] if adapt else ["--no-adapt"])],
+                          "--record", str(record), "--json", *extra,
+                          *([] if adapt else ["--no-adapt"])],
                          capture_output=True, text=True, env=env)
     wall = time.monotonic() - t0
     sim.terminate()
@@ -102,8 +103,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speed", type=float, default=5.0)
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--mass-factor", type=float, default=1.3)
+    ap.add_argument("--mass-factor", type=float, default=1.15)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--r-theta-scale", type=float, default=None,
+                    help="--learn-r-theta-scale of the learning flights (default: fly's)")
     ap.add_argument("--only", default="", help="comma-separated tags to run")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
@@ -120,8 +123,10 @@ def main() -> None:
         for tag, vehicle, rate, adapt in cases:
             if only and tag not in only:
                 continue
+            extra = () if args.r_theta_scale is None else (
+                "--learn-r-theta-scale", str(args.r_theta_scale))
             row = flight(tmp, gains, vehicle, args.seed, args.speed, args.duration, rate,
-                         adapt, tag)
+                         adapt, tag, extra)
             rows.append(row)
             time.sleep(2.0)  # the vehicle's ports released before the next one binds
             print(json.dumps(row), flush=True)

@@ -135,7 +135,7 @@ def test_supervisor_passes_calm_ticks_and_gains_within_bounds():
 
 @pytest.mark.parametrize("change, reason", [
     (lambda g: g.__setitem__((0, 0), 1.8 * 1.6), "gain x.k_p1 = 2.88 left its bound"),
-    (lambda g: g.__setitem__((2, 2), 0.5), "gain z.k_i = 0.5 left its bound"),
+    (lambda g: g.__setitem__((2, 2), 1.5), "gain z.k_i = 1.5 left its bound"),
     (lambda g: g.__setitem__((1, 2), np.nan), "gains not finite: y.k_i"),
 ])
 def test_supervisor_gain_bounds(change, reason):
@@ -221,7 +221,7 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     # the gains moved, and stayed within 20 % of the start
     rel = outer_relative_change(learn["start_outer"], learn["final_outer"])
     assert 0.0 < rel.max() <= 0.2, rel
-    assert learn["learned_s"] == pytest.approx(40.0, abs=0.5)
+    assert 40.0 <= learn["learned_s"] <= 46.0  # the transfer, the hold, the mission
     assert learn["supervisor_breach"] is None and fixed["learning"]["max_relative_change"] == 0
     # the gains over time in the recording, the last row the final gains
     t, g = read_outer_gains(Path(doc["recording"]))

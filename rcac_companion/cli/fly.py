@@ -95,7 +95,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     fly.set_defaults(func=cmd_fly)
 
 
-DEFAULT_R_THETA_SCALE = 10.0
+DEFAULT_R_THETA_SCALE = 100.0
 
 
 def add_learning_arguments(fly: argparse.ArgumentParser) -> None:

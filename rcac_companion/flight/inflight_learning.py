@@ -20,14 +20,15 @@ mission); the commanded tilt is limited to the supervisor's tilt bound.
 
 **The adaptation** (:class:`InFlightRCAC`): CT-RCAC of :mod:`rcac_companion.learning.rcac`
 per outer loop (z = y - r, Phi = [e, e_v, int e_v], the applied u; G_f, R_z and R_theta from
-a hyperparameter preset or file, x, y, z loops), during the mission only. Discretized as
-follows: between two setpoint ticks the measured signals (Phi, u and z of the earlier tick)
-are held (zero-order hold, as the autopilot holds the setpoint); over the measured interval h
-the filter G_f is integrated exactly (the matrix exponential of its realization, through its
-modes), and the information integrals ``int Phi_f' R_z Phi_f`` and ``int Phi_f' R_z (z - u_f)``
-by Simpson's rule on the filter's exact outputs at both ends and the middle
-(tests/test_inflight_learning.py checks it against CT-RCAC's ODE integrated finely). The
-gains are the minimizer of the paper's cost with the prior centred on the start gains
+a hyperparameter preset or file, x, y, z loops), from the first setpoint after offboard
+starts (the transfer to the start point, the hold, the mission) to the end of the mission.
+Discretized as follows: between two setpoint ticks the measured signals (Phi, u and z of the
+earlier tick) are held (zero-order hold, as the autopilot holds the setpoint); over the
+measured interval h the filter G_f is integrated exactly (the matrix exponential of its
+realization, through its modes), and the information integrals ``int Phi_f' R_z Phi_f`` and
+``int Phi_f' R_z (z - u_f)`` by Simpson's rule on the filter's exact outputs at both ends
+and the middle (tests/test_inflight_learning.py checks it against CT-RCAC's ODE integrated
+finely). The gains are the minimizer of the paper's cost with the prior centred on the start gains
 instead of zero,
 
     J(theta) = int zhat' R_z zhat + (theta - theta0)' R_theta (theta - theta0),
@@ -362,7 +363,7 @@ class InFlightLearningFlight(OffboardFlight):
         period = 1.0 / self.plan.rate_hz
         dt = period if self._last_t is None else min(max(t - self._last_t, 0.0), 3 * period)
         self._last_t = t
-        learning = self.config.learn and self.phase == "mission"
+        learning = self.config.learn and self.phase in ("transfer", "mission")
         if learning and self._held is not None:
             self.rcac.advance(dt, *self._held)
             theta = self.rcac.gains()
@@ -381,22 +382,23 @@ class InFlightLearningFlight(OffboardFlight):
                                        t - self.tel.last_position_t)
             if why:
                 raise FlightAbort(f"supervisor: {why}")
-        self._primed = True
         thrust = min(max(cmd.thrust, THRUST_CLIP[0]), THRUST_CLIP[1])
         self.ap.offboard.set_attitude(Attitude(math.degrees(cmd.roll), math.degrees(cmd.pitch),
                                                math.degrees(cmd.yaw), float(thrust)))
-        self._held = (cmd.z, cmd.phi, cmd.u) if learning else None
+        # held over the next interval; not the setpoint before offboard starts
+        self._held = (cmd.z, cmd.phi, cmd.u) if learning and self._primed else None
         self.last_setpoint = np.asarray(pos, dtype=float)
         self.setpoints += 1
         self.samples.setpoint_t.append(t)
         self.timing.setpoint(t)
         self._notify("setpoint", t, pos, vel if self.plan.feedforward else None, yaw)
         self._notify("attitude_setpoint", t, cmd.quaternion, None, float(thrust))
-        if self.phase == "mission":
+        if self._primed and self.phase in ("transfer", "mission"):
             g9 = self.law.gains.reshape(9)
             self.record.t.append(t)
             self.record.gains.append(g9.copy())
             self._notify("outer_gains", t, g9)
+        self._primed = True
 
     def final_gains(self) -> np.ndarray:
         """The 18 gains after the flight: the outer rows as last applied, the inner rows

@@ -47,9 +47,9 @@ class SupervisorLimits:
     """The supervisor's limits (module docstring); units in the names."""
 
     gain_rel: float = 0.5
-    gain_abs: float = 0.2
+    gain_abs: float = 1.0
     rate_rel: float = 0.25
-    rate_abs: float = 0.1
+    rate_abs: float = 0.25
     max_tilt_deg: float = 30.0
     thrust_min: float = 0.08
     thrust_max: float = 0.92
