@@ -14,7 +14,8 @@ as a user who did not re-tune it).
 Figures: horizontal RMS of the tracking error over the last 20 s of the mission (the
 recording's ``/samples/tracking_error``), the largest relative change of the outer gains, and
 the setpoint period as the vehicle received the stream (its statistics file: arrival times on
-its wall clock x the speed factor) p50 / p99 over the mission.
+its wall clock x the speed factor) p50 / p99 over the mission, and on the companion's side
+(flight time) the setpoint period and the estimate's age at each setpoint p50 / p99.
 
     python benchmarks/bench_inflight.py                    # about 3 min
     python benchmarks/bench_inflight.py --speed 5 --duration 60 --mass-factor 1.3
@@ -96,6 +97,9 @@ def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, durati
     out["period_p50_ms"] = 1e3 * float(np.percentile(gaps, 50))
     out["period_p99_ms"] = 1e3 * float(np.percentile(gaps, 99))
     out["max_gap_ms"] = 1e3 * float(gaps.max())
+    for name, v in doc["learning"].get("loop_timing", {}).items():  # the companion's side
+        out[f"companion_{name}_p50_ms"] = 1e3 * v["p50_s"]
+        out[f"companion_{name}_p99_ms"] = 1e3 * v["p99_s"]
     return out
 
 

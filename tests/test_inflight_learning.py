@@ -131,6 +131,9 @@ def test_supervisor_passes_calm_ticks_and_gains_within_bounds():
         assert sup.gains(t, START * (1 + 0.001 * k)) is None
         assert sup.tick(t, 2.0, 0.6, 0.1, 0.01) is None
     assert sup.breach is None and sup.max_gap_seen_s == pytest.approx(0.02)
+    timing = sup.timing()
+    assert timing["setpoint_period"]["p99_s"] == pytest.approx(0.02)
+    assert timing["estimate_age"]["p50_s"] == pytest.approx(0.01)
 
 
 @pytest.mark.parametrize("change, reason", [

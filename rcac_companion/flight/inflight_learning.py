@@ -428,6 +428,7 @@ class InFlightLearningFlight(OffboardFlight):
             "supervisor_breach": self.supervisor.breach,
             "max_setpoint_gap_s": self.supervisor.max_gap_seen_s,
             "max_gain_rate_fraction": self.supervisor.max_rate_fraction,
+            "loop_timing": self.supervisor.timing(),
             "hover": self.config.hover,
             "hover_from": self.config.hover_from,
             "r_theta_scale": self.config.r_theta_scale,

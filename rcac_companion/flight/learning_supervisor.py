@@ -97,6 +97,8 @@ class Supervisor:
         self.last_setpoint_t: float | None = None
         self.ticks = 0
         self.max_gap_seen_s = 0.0
+        self.gaps_s: list[float] = []  # flight time between setpoints
+        self.ages_s: list[float] = []  # the estimate's age at each setpoint
         self.max_rate_fraction = 0.0  # the largest |rate| / rate bound seen, over all gains
         self.breach: str | None = None
 
@@ -141,11 +143,13 @@ class Supervisor:
         if self.last_setpoint_t is not None:
             gap = t_s - self.last_setpoint_t
             self.max_gap_seen_s = max(self.max_gap_seen_s, gap)
+            self.gaps_s.append(gap)
             if gap > lim.max_gap_s:
                 return self._say(f"watchdog: {gap:.3f} s since the last setpoint (limit "
                                  f"{lim.max_gap_s:g} s): the setpoint loop is late")
         self.last_setpoint_t = t_s
         self.ticks += 1
+        self.ages_s.append(estimate_age_s)
         if not math.isfinite(estimate_age_s) or estimate_age_s > lim.max_estimate_age_s:
             return self._say(f"watchdog: the position estimate is {estimate_age_s:.3f} s old "
                              f"(limit {lim.max_estimate_age_s:g} s)")
@@ -160,6 +164,18 @@ class Supervisor:
         if error_m > lim.max_error_m:
             return self._say(f"tracking error {error_m:.2f} m above {lim.max_error_m:g} m")
         return None
+
+    def timing(self) -> dict:
+        """p50 / p99 / max of the setpoint period and of the estimate's age at each setpoint
+        [s of flight time] (the companion's side of the delay from an estimate to the
+        setpoint it caused: its arrival here to the setpoint sent)."""
+        out = {}
+        for name, values in (("setpoint_period", self.gaps_s), ("estimate_age", self.ages_s)):
+            if values:
+                a = np.asarray(values)
+                out[name] = {"p50_s": float(np.percentile(a, 50)),
+                             "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max())}
+        return out
 
     def _say(self, reason: str) -> str:
         if self.breach is None:
