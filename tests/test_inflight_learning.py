@@ -110,6 +110,14 @@ def test_start_gains_baseline_and_files():
     b = start_gains("baseline", X500)
     assert b.values.shape == (6, 3) and np.all(b.values[:3, :2] > 0) and b.label == "baseline"
     assert np.array_equal(b.values, baseline_gains(X500))
+    # PX4's defaults in the law's terms: mapped forward, PX4's own position gains again
+    from rcac_companion.transfer.px4_mapping import gains_to_px4
+    from sim.px4_parameters import px4_defaults
+
+    mapped, defaults = gains_to_px4(b.values, X500).values, px4_defaults(X500.px4_airframe)
+    for name in ("MPC_XY_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_Z_P",
+                 "MPC_Z_VEL_P_ACC", "MPC_Z_VEL_I_ACC"):
+        assert mapped[name] == pytest.approx(defaults[name], rel=1e-9), name
 
 
 def test_start_gains_for_another_vehicle_or_that_do_not_fly_are_refused(tmp_path):
@@ -244,6 +252,7 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     from rcac_companion.transfer.px4_mapping import gains_to_px4, with_phase_margin
 
     mapped = with_phase_margin(gains_to_px4(saved.values, X500, clamp=True), X500)
+    assert set(on_vehicle) == {n for n in mapped.values if n.startswith("MPC_")}
     assert on_vehicle and all(on_vehicle[n] == pytest.approx(mapped.values[n], rel=1e-5)
                               for n in on_vehicle)
     assert "--upload-learned: " in err and "uploaded (verified)" in err

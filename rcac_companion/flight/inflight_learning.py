@@ -99,16 +99,24 @@ class StartGains:
 
 
 def baseline_gains(vehicle) -> np.ndarray:
-    """PX4's default gains of ``vehicle``'s airframe as the law's (6, 3) SI gains: the
-    matched mapping's inverse (structure-aware where the matched one has no solution)."""
-    from rcac_companion.transfer.px4_mapping import Mapping, px4_to_gains
+    """PX4's default gains of ``vehicle``'s airframe as the law's (6, 3) SI gains: the outer
+    rows by the matched mapping's inverse (the law then has PX4's proportional, damping and
+    integral coefficients), the inner rows by it too or, where a PX4 attitude loop has no
+    matched equivalent (x500's roll: its integral is too large for its stiffness), by the
+    structure-aware one (the inner rows are carried, not flown by the companion)."""
+    from rcac_companion.transfer.px4_mapping import Mapping, _loop_from_px4, px4_to_gains
     from sim.px4_parameters import px4_defaults
 
     values = px4_defaults(vehicle.px4_airframe)
     try:
         return px4_to_gains(values, vehicle, Mapping.MATCHED)
     except RcacError:
-        return px4_to_gains(values, vehicle, Mapping.STRUCTURE_AWARE)
+        out = px4_to_gains(values, vehicle, Mapping.STRUCTURE_AWARE)
+    m = vehicle.mass_kg
+    for rows, (k, p, i) in ((slice(0, 2), ("MPC_XY_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC")),
+                            (slice(2, 3), ("MPC_Z_P", "MPC_Z_VEL_P_ACC", "MPC_Z_VEL_I_ACC"))):
+        out[rows] = _loop_from_px4(values[k], m * values[p], m * values[i], Mapping.MATCHED)
+    return out
 
 
 def start_gains(spec: str | Path, vehicle) -> StartGains:
@@ -558,15 +566,19 @@ async def finish_learning(req, params, outcome, summary: dict, say) -> None:
         mapped = with_phase_margin(gains_to_px4(final, req.vehicle, Mapping.parse(lr.mapping),
                                                 clamp=lr.clamp),
                                    req.vehicle, None, lr.min_phase_margin_deg)
-        current = await params.read_many(list(mapped.values))
-        report = await params.upload(mapped.values, current)
+        # only the position controller's: the flight learned the outer loops, not PX4's
+        # attitude loops (whose parameters stay as flown)
+        outer = {n: v for n, v in mapped.values.items() if n.startswith("MPC_")}
+        current = await params.read_many(list(outer))
+        report = await params.upload(outer, current)
     except Exception as exc:  # noqa: BLE001 - a refused mapping or upload: said, not raised
         say(f"--upload-learned: not uploaded: {exc}")
         summary["learned_upload_error"] = str(exc)
         return
     summary["learned_uploaded"] = report.written
-    say(f"--upload-learned: {len(report.written)} parameters mapped ({lr.mapping}) and uploaded "
-        "(verified); the next flight flies them in PX4's own position controller")
+    say(f"--upload-learned: {len(report.written)} position-controller parameters mapped "
+        f"({lr.mapping}) and uploaded (verified); the next flight flies them in PX4's own "
+        "position controller")
 
 
 def read_outer_gains(recording: Path) -> tuple[np.ndarray, np.ndarray]:
