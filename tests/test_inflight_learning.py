@@ -368,3 +368,27 @@ def test_a_link_drop_mid_learning_saves_partial_gains_and_uploads_nothing(x500_g
     assert "--upload-learned: nothing uploaded" in err
     assert after == before or after == pytest.approx(
         float(json.loads(json.dumps(doc["uploaded"]))["MPC_XY_P"]), rel=1e-5)
+
+
+# ---------------------------------------------------------------- bad input, before any link
+@pytest.mark.parametrize("args, said", [
+    (["--start-gains", "baseline"], "--start-gains needs --learn-in-flight"),
+    (["--upload-learned"], "--upload-learned needs --learn-in-flight"),
+    (["--learn-in-flight", "--upload-learned", "--restore-after"], "contradict each other"),
+    (["--learn-in-flight", "--upload-learned", "--no-adapt"], "nothing is learned"),
+    (["--learn-in-flight", "--start-gains", "PAPER"], "learned for the vehicle 'paper'"),
+    (["--learn-in-flight", "--learn-hyperparameters", "nonesuch"],
+     "unknown hyperparameters 'nonesuch'"),
+])
+def test_bad_learning_input_is_one_line_before_any_connection(args, said, tmp_path, capsys,
+                                                              logs_tmp):
+    from rcac_companion.cli import main
+
+    paper = save_gains(GainSet(np.vstack([START, np.ones((3, 3))]),
+                             {"vehicle": {"name": "paper"}}), tmp_path / "paper.toml")
+    args = [str(paper) if a == "PAPER" else a for a in args]
+    # an unreachable URL: anything that got as far as connecting would say so instead
+    code = main(["fly", "helix", "--params", "baseline", "--connect", "udpin://127.0.0.1:9",
+                 "--connect-timeout", "1", *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and said in err[-1] and len(err) == 1, err
