@@ -43,12 +43,18 @@ from rcac_companion.flight.embedded_vehicle import free_instance  # noqa: E402
 CLI = [sys.executable, "-m", "rcac_companion.cli"]
 
 
-def heavy_profile(factor: float, tmp: Path) -> Path:
+def heavy_profile(factor: float, tmp: Path, lag_factor: float = 1.0) -> Path:
+    """The x500 profile with ``factor`` times its mass and ``lag_factor`` times its motor
+    time constants."""
     text = (ROOT / "sim" / "vehicle_profiles" / "x500.toml").read_text()
     mass = float(re.search(r"^mass_kg = ([0-9.]+)", text, re.M).group(1))
     text = re.sub(r"^mass_kg = [0-9.]+", f"mass_kg = {mass * factor:.4f}", text, count=1,
                   flags=re.M)
-    path = tmp / f"x500-mass-x{factor:g}.toml"
+    for key in ("time_constant_up_s", "time_constant_down_s"):
+        value = float(re.search(rf"^{key} = ([0-9.]+)", text, re.M).group(1))
+        text = re.sub(rf"^{key} = [0-9.]+", f"{key} = {value * lag_factor:.5f}", text,
+                      count=1, flags=re.M)
+    path = tmp / f"x500-mass-x{factor:g}-lag-x{lag_factor:g}.toml"
     path.write_text(text)
     return path
 
@@ -108,6 +114,8 @@ def main() -> None:
     ap.add_argument("--speed", type=float, default=5.0)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--mass-factor", type=float, default=1.15)
+    ap.add_argument("--lag-factor", type=float, default=1.0,
+                    help="the heavy vehicle's motor time constants x this (default 1)")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--r-theta-scale", type=float, default=None,
                     help="--learn-r-theta-scale of the learning flights (default: fly's)")
@@ -118,7 +126,7 @@ def main() -> None:
         gains = tmp / "x500-helix.toml"
         subprocess.run([*CLI, "learn", "--vehicle", "x500", "--out", str(gains), "--no-plots"],
                        check=True, capture_output=True)
-        heavy = str(heavy_profile(args.mass_factor, tmp))
+        heavy = str(heavy_profile(args.mass_factor, tmp, args.lag_factor))
         cases = [("x500-fixed-50", "x500", 50.0, False), ("x500-learn-50", "x500", 50.0, True),
                  ("heavy-fixed-50", heavy, 50.0, False), ("heavy-learn-50", heavy, 50.0, True),
                  ("x500-learn-100", "x500", 100.0, True)]
@@ -135,7 +143,8 @@ def main() -> None:
             time.sleep(2.0)  # the vehicle's ports released before the next one binds
             print(json.dumps(row), flush=True)
         print(json.dumps({"speed": args.speed, "duration": args.duration,
-                          "mass_factor": args.mass_factor, "seed": args.seed,
+                          "mass_factor": args.mass_factor, "lag_factor": args.lag_factor,
+                          "seed": args.seed,
                           "flights": rows}, indent=1))
 
 
