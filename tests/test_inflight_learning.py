@@ -392,3 +392,22 @@ def test_bad_learning_input_is_one_line_before_any_connection(args, said, tmp_pa
                  "--connect-timeout", "1", *args])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and said in err[-1] and len(err) == 1, err
+
+
+@pytest.mark.slow
+def test_a_vehicle_that_ignores_offboard_attitude_is_not_flown_offboard(x500_gains, tmp_path,
+                                                                        monkeypatch):
+    """A vehicle that drops SET_ATTITUDE_TARGET (as an autopilot without offboard attitude
+    would): offboard never starts, the flight ends as an abort (Hold, land) with MAVSDK's
+    reason, nothing learned, nothing uploaded."""
+    from sim.mavlink_vehicle import SimulatedVehicle
+
+    monkeypatch.setitem(SimulatedVehicle._handlers, "SET_ATTITUDE_TARGET",
+                        lambda self, link, msg: None)
+    with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
+        code, doc, err = fly(learning_args(v, x500_gains, "--upload-learned"), tmp_path)
+    assert code != 0 and doc["result"] == "aborted", err[-2000:]
+    assert doc["reason"].startswith("OffboardError: COMMAND_DENIED"), doc["reason"]
+    assert doc["landed"] and doc["disarmed"]
+    assert doc["learning"]["learned_ticks"] == 0 and doc["learned_uploaded"] == {}
+    assert Path(doc["learned_gains"]).name.endswith("-inflight-gains-partial.toml")
