@@ -203,7 +203,8 @@ def fly(args, tmp_path, timeout=240):
 def learning_args(v, gains, *more):
     return ["helix", "--gains", str(gains), "--clamp", "--connect", api_url(v),
             "--speed-factor", str(SPEED), "--learn-in-flight", "--duration", "40",
-            "--learn-watchdog", "0.5", *more]
+            "--learn-watchdog", "1.0", *more]  # 0.2 s of wall time: a busy 2-core machine
+    # holds this process back that long now and then (the watchdog's own test is a unit test)
 
 
 def outer_relative_change(start, final, floor=0.2):
