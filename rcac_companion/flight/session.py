@@ -232,6 +232,7 @@ class FlyRequest:
     say: object = print
     # another flight than OffboardFlight, called with the same arguments (fly identify)
     flight_factory: object = None
+    learning: object = None  # InFlightLearning (flight.inflight_learning): fly --learn-in-flight
 
 
 def flight_stem(logs: Path, mission_name: str) -> Path:
@@ -373,6 +374,10 @@ async def _with_vehicle(req: FlyRequest, url, embedded: bool) -> dict:
             raise
         summary.update(_outcome_json(outcome))
         await _restore_after(req, params, current, safety, outcome, summary, say)
+        if req.learning is not None:
+            from rcac_companion.flight.inflight_learning import finish_learning
+
+            await finish_learning(req, params, outcome, summary, say)
         return summary
     finally:
         signals.remove()
@@ -394,8 +399,13 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         live = _LiveAdapter(req.rerun, req.plan)
         observers.append(live)
     display = FlightDisplay(enabled=req.say is not None)
-    flight = (req.flight_factory or OffboardFlight)(ap, req.plan, observers, stop,
-                                                    display.update)
+    if req.learning is not None:
+        from rcac_companion.flight.inflight_learning import learning_flight
+
+        flight = await learning_flight(req, ap, observers, stop, display.update)
+    else:
+        flight = (req.flight_factory or OffboardFlight)(ap, req.plan, observers, stop,
+                                                        display.update)
     flight_ref.append(flight)
 
     async def restore_gains():  # after ringing, in the air: the backup of what was flown
