@@ -230,6 +230,11 @@ def _errors(truth, profile, rotation) -> dict[str, float]:
     return out
 
 
+# the tests of one flown identification on one worker: each flight is ~23 s of the suite
+# (xdist's loadgroup would otherwise fly the module's fixture once per worker)
+FLOWN = pytest.mark.xdist_group("fly_identify")
+
+
 @pytest.fixture(scope="module", params=IDENT_SEEDS)
 def identified(request, tmp_path_factory):
     """A drawn profile flown by ``fly identify`` on the simulated vehicle (real MAVSDK over
@@ -255,6 +260,7 @@ def identified(request, tmp_path_factory):
 
 
 @pytest.mark.slow
+@FLOWN
 def test_fly_identify_flies_records_and_leaves_the_vehicle_as_it_was(identified):
     from rcac_companion.identification.data import read_mcap_data
 
@@ -285,6 +291,7 @@ def test_fly_identify_flies_records_and_leaves_the_vehicle_as_it_was(identified)
 
 
 @pytest.mark.slow
+@FLOWN
 def test_the_identified_fields_match_the_drawn_profile(identified):
     from sim.vehicle_files import load_vehicle
 
@@ -301,6 +308,7 @@ def test_the_identified_fields_match_the_drawn_profile(identified):
 
 
 @pytest.mark.slow
+@FLOWN
 def test_the_recording_alone_fits_thrust_but_not_fast_motors(identified):
     """The 100-Hz MAVLink motor stream of the recording: thrust as well as the ULog; the
     motor lag and effectiveness biased where the motors are fast (measured: tau +29 %, b +19
@@ -401,6 +409,7 @@ def test_fly_identify_refusals_are_one_line_before_any_connection(args, message,
 
 
 @pytest.mark.slow
+@FLOWN
 def test_validate_against_the_identification_flight_checks_the_profile(identified, capsys):
     """The loop closed (README, "Your own airframe"): ``validate --against`` the flight the
     profile came from, with the identified profile, predicts its attitude response as well
@@ -428,6 +437,7 @@ def test_validate_against_the_identification_flight_checks_the_profile(identifie
 
 
 @pytest.mark.slow
+@FLOWN
 def test_the_flown_identification_predicts_the_helix_as_the_truth_does(identified):
     """The issue's bound: validate's prediction of a helix (PX4's defaults with the
     profile's hover thrust) with the identified profile within 10 % of the truth's."""

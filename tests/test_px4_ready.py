@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from rcac_companion.cli import main
@@ -50,6 +50,9 @@ gains_st = st.lists(gain, min_size=18, max_size=18).map(lambda g: np.array(g).re
 
 @settings(max_examples=150, deadline=None)
 @given(gains_st, st.sampled_from(sorted(SETS)))
+# found by hypothesis: a k_p1 of 2.6e-12 lost its digits in the inverse mapping's small root
+@example(g=np.array([0.0] * 12 + [2.597668356378094e-12, 2.0, 13.0, 0.0, 0.0, 0.0]
+                    ).reshape(6, 3), name="sih-quadx")
 def test_projection_lands_in_the_feasible_set_and_is_idempotent(g, name):
     fs = SETS[name]
     p = fs.project(g)

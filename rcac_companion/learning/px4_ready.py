@@ -123,7 +123,10 @@ def inverse_px4(k, p, i, near):
     disc = b * b - 4.0 * (1.0 + p) * i * k
     root = math.sqrt(max(disc, 0.0))
     x1 = (b + root) / (2.0 * (1.0 + p))
-    x2 = (b - root) / (2.0 * (1.0 + p))
+    # the small root from the product of the roots (I K / (1 + P)), not from b - root: that
+    # difference cancels when I K << b^2 (a k_p1 of 1e-12 came back as 2.6e-12, the round
+    # trip then outside the set)
+    x2 = i * k / ((1.0 + p) * x1) if x1 != 0.0 else (b - root) / (2.0 * (1.0 + p))
     kp1 = x1 if abs(x1 - near) <= abs(x2 - near) else x2
     if kp1 == 0.0:
         kp1 = x1
