@@ -535,6 +535,9 @@ class IdentificationFlight(OffboardFlight):
     whether it was logged with the identification profile (``profile_in_effect``).
     """
 
+    # nothing is scored: the drift from the hold point is watched (an abort), not scored
+    SCORED = False
+
     def __init__(self, autopilot, plan: FlightPlan, excitation_plan: ExcitationPlan,
                  observers=(), stop: asyncio.Event | None = None,
                  display: Callable | None = None, log_path=None,

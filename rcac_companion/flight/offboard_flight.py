@@ -412,6 +412,8 @@ class OffboardFlight:
     :meth:`watch_attitude` says otherwise.
     """
 
+    SCORED = True  # the mission's tracking error is scored (RMS, timing's scored seconds)
+
     def __init__(self, autopilot, plan: FlightPlan, observers=(), stop: asyncio.Event | None
                  = None, display: Callable | None = None) -> None:
         self.ap, self.plan = autopilot, plan
@@ -770,7 +772,8 @@ class OffboardFlight:
         s = self.samples.arrays()
         rms = stats = None
         window = None
-        if len(s["mission_t"]) and s["mission_t"].max() > self.plan.settle_s:
+        if (self.SCORED and len(s["mission_t"])
+                and s["mission_t"].max() > self.plan.settle_s):
             err = np.column_stack([s["error"], s["yaw_error"]])
             window = self.scoring_window
             stats = error_stats(s["error_t"], err, window)
