@@ -93,6 +93,12 @@ SUBSETS = {
     "px4_data": ["test_sim_vehicle.py", "test_vehicle_files.py", "test_px4_mapping.py",
                  "test_px4_autopilot.py", "test_target_plant.py", "test_pinned_defaults.py"],
     "aot": ["test_aot.py", "test_startup.py"],
+    # this session's core modules (issues 17 and 19); the fast files first (-x stops there)
+    "ringing": ["test_ringing.py"],
+    "attitude_flights": ["test_attitude_flights.py"],
+    "px4_ready": ["test_px4_ready.py"],
+    "learning_supervisor": ["test_inflight_learning.py"],
+    "fits": ["test_identification_filters.py", "test_identification.py"],
 }
 MODULE_OF = {
     "rcac_companion/learning/rcac.py": "rcac",
@@ -104,6 +110,11 @@ MODULE_OF = {
     "rcac_companion/transfer/loop_margins.py": "loop_margins",
     "sim/px4_parameters.py": "px4_data", "sim/vehicle_profiles/x500.toml": "px4_data",
     "sim/aot.py": "aot",
+    "rcac_companion/flight/ringing.py": "ringing",
+    "rcac_companion/transfer/attitude_flights.py": "attitude_flights",
+    "rcac_companion/learning/px4_ready.py": "px4_ready",
+    "rcac_companion/flight/learning_supervisor.py": "learning_supervisor",
+    "rcac_companion/identification/fits.py": "fits",
 }
 # where the modules were before the layout by stage (issue 11), for --rev of older trees
 BEFORE_LAYOUT = {
@@ -117,7 +128,7 @@ BEFORE_LAYOUT = {
 # target flight's name before the layout, "target" after)
 NUMBA_STEMS = {
     "rcac": ("rcac", "learn"), "controller": ("controller", "learn", "transfer", "target"),
-    "learn": ("learn",),
+    "learn": ("learn",), "px4_ready": ("px4_ready", "learn"),
     "px4_autopilot": ("px4_autopilot", "transfer", "target", "vehicle_model"),
     "target_plant": ("target_plant", "transfer", "target", "vehicle_model"),
 }
@@ -140,6 +151,14 @@ TP, MT = "sim/target_plant.py", "rcac_companion/records/metrics.py"
 LM, PP, X5 = "rcac_companion/transfer/loop_margins.py", "sim/px4_parameters.py", \
     "sim/vehicle_profiles/x500.toml"
 AO = "sim/aot.py"
+_LM_HEAD = '"angular_nm_per_rad_s") else 0.0\n    '
+_LM_TAIL = ("\n    plant = tau_unit / ((t_motor * s + 1.0) * (inertia * s + damping))\n"
+            "    gyro = _butterworth2(s, sens.gyro_cutoff_hz) * np.exp(-s * d_rate)\n"
+            "    rate_loop = rate_k")
+RG, AF = "rcac_companion/flight/ringing.py", "rcac_companion/transfer/attitude_flights.py"
+PR, SV = ("rcac_companion/learning/px4_ready.py",
+          "rcac_companion/flight/learning_supervisor.py")
+FT = "rcac_companion/identification/fits.py"
 
 # 20 of the 38 control defaults x 1.3 (issue 10's example set first)
 _SCALED = ("MPC_Z_P", "MC_PITCH_P", "MC_PITCHRATE_P", "MPC_THR_HOVER", "MC_YAWRATE_P",
@@ -583,22 +602,30 @@ MUTANTS: list[Mutant] = [
         "pm, fc = math.degrees(ph) - 180.0, float(f)")),
     _m("loop_margins-03", LM, "gain margin sign",
        ("gm, fp = -20.0 * math.log10(g), float(f)", "gm, fp = 20.0 * math.log10(g), float(f)")),
+    # 04-08 in axis_margins (attitude_gain_limits, issue 19, repeats these lines: the
+    # snippets carry axis_margins' own neighbours, _LM_TAIL its next line)
     _m("loop_margins-04", LM, "roll inertia on every axis",
-       ("inertia = vehicle.inertia_kg_m2[i]", "inertia = vehicle.inertia_kg_m2[0]")),
+       ("inertia = vehicle.inertia_kg_m2[i]\n    damping = vehicle.drag.angular_nm_per_rad_s[i] "
+        "if", "inertia = vehicle.inertia_kg_m2[0]\n    damping = "
+        "vehicle.drag.angular_nm_per_rad_s[i] if")),
     _m("loop_margins-05", LM, "roll torque per unit on every axis",
-       ("tau_unit = r.torque_per_unit_nm()[i]", "tau_unit = r.torque_per_unit_nm()[0]")),
+       (_LM_HEAD + "tau_unit = r.torque_per_unit_nm()[i]",
+        _LM_HEAD + "tau_unit = r.torque_per_unit_nm()[0]")),
     _m("loop_margins-06", LM, "motor lag: the up constant only",
-       ("t_motor = 0.5 * (r.time_constant_up_s + r.time_constant_down_s)",
-        "t_motor = r.time_constant_up_s")),
+       (_LM_HEAD + "tau_unit = r.torque_per_unit_nm()[i]\n"
+        "    t_motor = 0.5 * (r.time_constant_up_s + r.time_constant_down_s)",
+        _LM_HEAD + "tau_unit = r.torque_per_unit_nm()[i]\n    t_motor = r.time_constant_up_s")),
     _m("loop_margins-07", LM, "rate loop without its half-sample hold delay",
-       ("d_rate = d + 0.5 / environment.rate_loop_hz", "d_rate = d")),
+       ("d_rate = d + 0.5 / environment.rate_loop_hz\n    d_att = d + 0.5 / "
+        "environment.attitude_loop_hz" + _LM_TAIL,
+        "d_rate = d\n    d_att = d + 0.5 / environment.attitude_loop_hz" + _LM_TAIL)),
     _m("loop_margins-08", LM, "attitude hold delay at the rate loop's rate",
-       ("d_att = d + 0.5 / environment.attitude_loop_hz",
-        "d_att = d + 0.5 / environment.rate_loop_hz")),
+       ("d_att = d + 0.5 / environment.attitude_loop_hz" + _LM_TAIL,
+        "d_att = d + 0.5 / environment.rate_loop_hz" + _LM_TAIL)),
     _m("loop_margins-09", LM, "rate D term with the wrong sign",
        ("((rate_p + rate_i / s) + rate_d * s)", "((rate_p + rate_i / s) - rate_d * s)")),
     _m("loop_margins-10", LM, "closed rate loop with positive feedback",
-       ("/ (1.0 + rate_loop)", "/ (1.0 - rate_loop)")),
+       ("* plant) / (1.0 + rate_loop)", "* plant) / (1.0 - rate_loop)")),
     _m("loop_margins-11", LM, "phase margin step only on roll",
        ('    for axis in ("roll", "pitch"):\n        k_name',
         '    for axis in ("roll",):\n        k_name')),
@@ -642,6 +669,86 @@ MUTANTS: list[Mutant] = [
        ("        self.targetoptions = dict(options)", "        self.targetoptions = {}")),
     _m("aot-06", AO, "the closure takes every imported file, not only the project's",
        ("path.relative_to(root).parts[0] in PACKAGES:", "True:")),
+    # ------------------------------------------------------------------ ringing.py (issue 17)
+    _m("ringing-01", RG, "tilt from roll alone (pitch dropped)",
+       ("c = math.cos(roll_rad) * math.cos(pitch_rad)", "c = math.cos(roll_rad)")),
+    _m("ringing-02", RG, "rate RMS about zero, not about the window's mean",
+       ("r = rate_rad_s - float(np.mean(rate_rad_s))", "r = rate_rad_s")),
+    _m("ringing-03", RG, "no Schmitt hysteresis: swings counted past 0, not +-h",
+       ("w[:, 3 + i], 0.5 * rate_lim)", "w[:, 3 + i], 0.0 * rate_lim)")),
+    _m("ringing-04", RG, "sustain from the first two half-cycles, not the last two",
+       ("np.mean(peaks[-2:])", "np.mean(peaks[:2])")),
+    _m("ringing-05", RG, "std limit not capped at the ceiling",
+       ("min(max(lim.growth * b_std, lim.std_floor_deg), lim.std_ceiling_deg)",
+        "max(lim.growth * b_std, lim.std_floor_deg)")),
+    _m("ringing-06", RG, "partial windows judged (a transient's first seconds)",
+       ("if span < FULL_WINDOW * lim.window_s:", "if span < 0.0:")),
+    _m("ringing-07", RG, "mission tilt: vertical acceleration with the wrong sign (NED)",
+       ("np.maximum(gravity_m_s2 - acc[:, 2], 1e-3)",
+        "np.maximum(gravity_m_s2 + acc[:, 2], 1e-3)")),
+    _m("ringing-08", RG, "mission refused only past the tilt limit itself (margin skipped)",
+       ("need > limits.max_tilt_deg - TILT_MARGIN_DEG:", "need > limits.max_tilt_deg:")),
+    # ------------------------------------------------------------------ attitude_flights.py
+    _m("attitude_flights-01", AF, "a span starts one setpoint before its gap ends",
+       ("starts = np.concatenate(([0], breaks + 1))", "starts = np.concatenate(([0], breaks))")),
+    _m("attitude_flights-02", AF, "fit_percent: spread not taken about the mean",
+       ("spread = np.linalg.norm(m[ok] - m[ok].mean())", "spread = np.linalg.norm(m[ok])")),
+    _m("attitude_flights-03", AF, "fit_percent scores an unexcited signal (min_std ignored)",
+       ("if spread <= 1e-12 or np.std(m[ok]) <= min_std:", "if spread <= 1e-12:")),
+    _m("attitude_flights-04", AF, "pitch rate RMS from the roll column",
+       ('"pitch_rate_rms": float(np.sqrt(np.mean(rates[:, 1] ** 2)))',
+        '"pitch_rate_rms": float(np.sqrt(np.mean(rates[:, 0] ** 2)))')),
+    _m("attitude_flights-05", AF, "angles interpolated without unwrapping (yaw across +-pi)",
+       ("    if angular:\n        v = np.unwrap(v, axis=0)\n", "")),
+    _m("attitude_flights-06", AF, "replay starts level (the flight's roll and pitch ignored)",
+       ("model.x[6:10] = euler321_to_quaternion(np.asarray(e0, dtype=float)[None, :])[0]\n",
+        "")),
+    _m("attitude_flights-07", AF, "replay starts without the flight's body rates",
+       ("    model.x[10:13] = w0\n", "")),
+    # ------------------------------------------------------------------ px4_ready.py (issue 19)
+    _m("px4_ready-01", PR, "image bound (sqrt(1 + P) + 1)^2: I allowed past any law",
+       ("g = math.sqrt(1.0 + p) - 1.0", "g = math.sqrt(1.0 + p) + 1.0")),
+    _m("px4_ready-02", PR, "feasibility check ignores the phase-margin limit",
+       ("    return k <= margin_limit(row, kmax, p, i)\n", "    return True\n")),
+    _m("px4_ready-03", PR, "margin table read with physical P, I (unit not converted)",
+       ("    pp = p / row[R_UNIT]\n    ii = i / row[R_UNIT]", "    pp = p\n    ii = i")),
+    _m("px4_ready-04", PR, "margin limit without its 3 % safety",
+       ("return MARGIN_SAFETY * math.exp(lk)", "return math.exp(lk)")),
+    _m("px4_ready-05", PR, "forward mapping takes the smaller root K",
+       ("k = (a + math.sqrt(disc)) / (2.0 * p) if disc",
+        "k = (a - math.sqrt(disc)) / (2.0 * p) if disc")),
+    _m("px4_ready-06", PR, "x/y shared minimizer from x alone (y's estimate ignored)",
+       ("ay[r, c] * theta[off + 3 + c]", "ay[r, c] * theta[off + c]")),
+    _m("px4_ready-07", PR, "inverse mapping's small root from b - root (hypothesis's cancellation)",
+       ("x2 = i * k / ((1.0 + p) * x1) if x1 != 0.0 else (b - root) / (2.0 * (1.0 + p))",
+        "x2 = (b - root) / (2.0 * (1.0 + p))")),
+    # ------------------------------------------------------------------ learning_supervisor.py
+    _m("learning_supervisor-01", SV, "gain bound the smaller of relative and absolute",
+       ("self.bound = np.maximum(limits.gain_rel * a0, limits.gain_abs)",
+        "self.bound = np.minimum(limits.gain_rel * a0, limits.gain_abs)")),
+    _m("learning_supervisor-02", SV, "a P or damping gain reaching zero is not a sign change",
+       ("self.sign_kept & (th * self.theta0 <= 0.0)", "self.sign_kept & (th * self.theta0 < 0.0)")),
+    _m("learning_supervisor-03", SV, "k_p2's sign not kept (only k_p1's)",
+       ("self.sign_kept = np.array([j < 2 and", "self.sign_kept = np.array([j < 1 and")),
+    _m("learning_supervisor-04", SV, "gain rate from the start gains, not the previous tick",
+       ("rate = np.abs(th - self._prev[1]) / dt", "rate = np.abs(th - self.theta0) / dt")),
+    _m("learning_supervisor-05", SV, "watchdog gap from the first setpoint, not the previous",
+       ("        self.last_setpoint_t = t_s\n",
+        "        self.last_setpoint_t = self.last_setpoint_t if self.last_setpoint_t is not None "
+        "else t_s\n")),
+    _m("learning_supervisor-06", SV, "a non-finite estimate age passes the watchdog",
+       ("if not math.isfinite(estimate_age_s) or estimate_age_s > lim.max_estimate_age_s:",
+        "if estimate_age_s > lim.max_estimate_age_s:")),
+    # ------------------------------------------------------------------ identification/fits.py
+    _m("fits-01", FT, "delay shift: interpolation weights swapped",
+       ("out[a:b] = (1.0 - frac) * cur + frac * prev",
+        "out[a:b] = frac * cur + (1.0 - frac) * prev")),
+    _m("fits-02", FT, "delay shift one whole sample short",
+       ("np.repeat(seg[:1], m + 1, axis=0)", "np.repeat(seg[:1], m, axis=0)")),
+    _m("fits-03", FT, "rotation fit: the command not demeaned per block (trim torque kept)",
+       ("out[..., 0] = ss - s1 * s1 / n", "out[..., 0] = ss")),
+    _m("fits-04", FT, "rotation fit: the damping regressor enters as +w",
+       ("out[..., 1] = -(sw - s1 * w1 / n)", "out[..., 1] = sw - s1 * w1 / n")),
 ]
 
 
