@@ -22,6 +22,7 @@ from rcac_companion.transfer.attitude_flights import (
     fit_percent,
     flight_samples,
     predict_attitude_flight,
+    replay_span,
     setpoint_spans,
 )
 from sim.environment import TargetEnvironment
@@ -59,6 +60,79 @@ def test_attitude_figures_of_a_known_oscillation():
     assert f["roll_rate_rms"] == pytest.approx(math.radians(10) * 2 * np.pi / math.sqrt(2),
                                                rel=1e-3)
     assert f["pitch_std_deg"] == 0.0
+
+
+def test_fit_percent_is_none_for_an_axis_the_flight_did_not_excite():
+    """Below ``min_std`` the signal is not scored (its fit would score noise), even a perfect
+    prediction of it; above, the same signal is."""
+    m = 0.3 * math.sqrt(2) * np.sin(np.linspace(0, 20 * np.pi, 1000))  # std 0.3
+    assert np.std(m) == pytest.approx(0.3, rel=1e-3)
+    assert fit_percent(m, m, min_std=0.5) is None
+    assert fit_percent(m, 0.9 * m, min_std=0.2) == pytest.approx(90.0)
+
+
+def test_attitude_figures_keep_each_axis_apart():
+    """Roll 10 deg at 1 Hz, pitch 4 deg at 2 Hz, a steady yaw rate of 0.2 rad/s: each RMS is
+    its own axis' (A 2 pi f / sqrt 2, and the constant itself)."""
+    t = np.arange(0, 10, 0.001)
+    roll, pitch = math.radians(10) * np.sin(2 * np.pi * t), math.radians(4) * np.sin(4 * np.pi * t)
+    euler = np.column_stack([roll, pitch, 0.2 * t])
+    rates = np.column_stack([np.gradient(roll, t), np.gradient(pitch, t), np.full_like(t, 0.2)])
+    f = attitude_figures(euler, rates)
+    assert f["roll_std_deg"] == pytest.approx(10 / math.sqrt(2), rel=1e-4)
+    assert f["pitch_std_deg"] == pytest.approx(4 / math.sqrt(2), rel=1e-4)
+    assert f["roll_rate_rms"] == pytest.approx(math.radians(10) * 2 * np.pi / math.sqrt(2),
+                                               rel=1e-4)
+    assert f["pitch_rate_rms"] == pytest.approx(math.radians(4) * 4 * np.pi / math.sqrt(2),
+                                                rel=1e-4)
+    assert f["yaw_rate_rms"] == pytest.approx(0.2, rel=1e-9)
+
+
+def _seam_flight() -> AttitudeFlight:
+    """A flight whose estimate, at the span's start (1.05 s, between two attitude samples),
+    is rolled, pitched, rotating, and heading south: its yaw crosses +-pi there."""
+    ta = np.round(np.arange(0.0, 3.0001, 0.1), 6)
+    yaw = (np.pi + 0.2 * (ta - 1.05) + np.pi) % (2 * np.pi) - np.pi  # wrapped, as recorded
+    euler = np.column_stack([0.1 + 0.02 * ta, -0.08 + 0.01 * ta, yaw])
+    tr = np.arange(0.0, 3.0001, 0.01)
+    rates = np.tile([0.3, -0.2, 0.2], (tr.size, 1))
+    sp_t = np.arange(1.05, 1.5, 0.02)
+    q = euler321_to_quaternion(np.array([[0.0, 0.0, np.pi]]))[0]
+    vehicle = get_vehicle("x500")
+    return AttitudeFlight(
+        path=Path("seam.mcap"), label="seam", spans=[(1.05, 1.45)], setpoint_t=sp_t,
+        setpoint_q=np.tile(q, (sp_t.size, 1)),
+        setpoint_thrust=np.full(sp_t.size, vehicle.px4_airframe.get("MPC_THR_HOVER", 0.5)),
+        parameters=px4_defaults(vehicle.px4_airframe), t=tr,
+        position=np.tile([0.0, 0.0, -5.0], (tr.size, 1)), velocity=np.zeros((tr.size, 3)),
+        attitude_t=ta, euler=euler, rates_t=tr, rates=rates)
+
+
+def _angle_error(a, b):
+    return (np.asarray(a) - np.asarray(b) + np.pi) % (2 * np.pi) - np.pi
+
+
+def test_the_flights_samples_interpolate_yaw_across_the_seam():
+    flight = _seam_flight()
+    euler, rates = flight_samples(flight, 0.01)
+    # at 1.05 s the heading is pi (south), halfway between pi - 0.01 and -pi + 0.01
+    assert abs(_angle_error(euler[0, 2], np.pi)) < 1e-9, euler[0]
+    assert np.allclose(euler[0, :2], [0.121, -0.0695], atol=1e-12)
+    assert np.allclose(rates, [0.3, -0.2, 0.2])
+    assert np.all(np.abs(_angle_error(euler[:, 2], np.pi + 0.2 * (np.arange(len(euler))
+                                                                  * 0.01))) < 1e-9)
+
+
+def test_the_replay_starts_from_the_flights_estimate_at_the_span_start():
+    """The replay's first frame is the flight's state at the span start: its attitude (roll,
+    pitch and the heading across +-pi) and its body rates, not a level, resting vehicle."""
+    flight = _seam_flight()
+    t, euler, rates = replay_span(flight, flight.spans[0], get_vehicle("x500"),
+                                  TargetEnvironment(), seed=0)
+    assert t[0] == 1.05 and np.allclose(np.diff(t), 0.01)
+    assert np.allclose(euler[0, :2], [0.121, -0.0695], atol=1e-9), euler[0]
+    assert abs(_angle_error(euler[0, 2], np.pi)) < 1e-9, euler[0]
+    assert np.allclose(rates[0], [0.3, -0.2, 0.2], atol=1e-12), rates[0]
 
 
 def _doublets(t: float) -> tuple[float, float, float]:

@@ -161,6 +161,60 @@ def test_identify_command_writes_a_profile_every_command_accepts(logged, name, t
                  "--json", "--out", str(tmp_path / "val")]) in (0, 1)
 
 
+def _simulated_axes(b, d, tau, delay, trim, seconds=24.0, log_hz=500.0, seed=5):
+    """Gyro and torque command of the rotational model itself (fits' docstring), per axis
+    omega' = b s - d omega + e, tau s' = c(t - delay) - s, at 10 kHz (the lag exact for the
+    held command, omega by Euler): random steps of the command every 50 ms about a trim
+    that balances the trim torque e (c_trim = -e / b), logged at ``log_hz``."""
+    from pathlib import Path
+
+    from scipy.signal import lfilter
+
+    from rcac_companion.identification.data import IdentificationData, Series
+
+    rng = np.random.default_rng(seed)
+    h = 1e-4
+    n = int(round(seconds / h))
+    t = np.arange(n) * h
+    hold = int(round(0.05 / h))
+    steps = rng.uniform(-0.06, 0.06, (n // hold + 1, 3))
+    c = np.repeat(steps, hold, axis=0)[:n] - np.asarray(trim) / np.asarray(b)
+    lagn = int(round(delay / h))
+    c_late = np.vstack([np.repeat(c[:1], lagn, axis=0), c[:n - lagn]])
+    a_s = math.exp(-h / tau)
+    x_in = np.vstack([c[:1], (1.0 - a_s) * c_late[:-1]])  # s[0] = c[0]: at rest on the trim
+    s_ = lfilter([1.0], [1.0, -a_s], x_in, axis=0)
+    w = np.empty((n, 3))
+    for a in range(3):
+        u = np.concatenate(([0.0], h * (b[a] * s_[:-1, a] + trim[a])))
+        w[:, a] = lfilter([1.0], [1.0, -(1.0 - h * d[a])], u)
+    every = int(round(1.0 / (log_hz * h)))
+    data = IdentificationData(source=Path("model"), kind="ulog",
+                              gyro=Series(t[::every], w[::every]),
+                              airborne=[(0.0, float(t[-1]))])
+    return data, Series(t[::every], c[::every])
+
+
+def test_the_rotation_fit_recovers_the_model_it_fits():
+    """On data of its own model (per block constant: the trim torque, balanced by a trim
+    command) the fit returns the model's effectiveness and damping per axis, the shared
+    motor lag and delay."""
+    from rcac_companion.identification.fits import fit_rotation
+
+    b, d, tau, delay = (150.0, 110.0, 20.0), (1.5, 2.5, 0.8), 0.03, 0.012
+    data, command = _simulated_axes(b, d, tau, delay, trim=(3.0, -2.0, 1.0))
+    fit = fit_rotation(data, command, "model")
+    # measured: b within 0.4 %, d within 0.02 /s, tau within 1 %; the delay 1 ms long (the
+    # held command read linearly between its 2-ms samples: half a sample, COMMAND_HELD)
+    for a, axis in enumerate(("roll", "pitch", "yaw")):
+        got = fit.axes[axis]
+        assert got.identified and got.r2 > 0.99 and got.vaf > 0.99, (axis, got)
+        assert got.effectiveness.value == pytest.approx(b[a], rel=0.01), axis
+        assert got.damping.value == pytest.approx(d[a], abs=0.05), axis
+    assert fit.time_constant.value == pytest.approx(tau, rel=0.05)
+    assert fit.delay.value == pytest.approx(delay + 0.001, abs=0.0011)
+
+
 def _error_line(capsys) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("rcac-companion: error: "), err

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from rcac_companion.identification.fits import Grid, _lag, biquad_filter, butterworth2, recursion
+from rcac_companion.identification.fits import (
+    Grid,
+    _lag,
+    _shift,
+    biquad_filter,
+    butterworth2,
+    recursion,
+)
 
 
 @pytest.mark.parametrize("cutoff_hz, fs", [(30.0, 250.0), (5.0, 100.0), (40.0, 500.0),
@@ -52,3 +59,22 @@ def test_the_motor_lag_is_exact_for_a_piecewise_linear_command():
     _, expected, _ = scipy.signal.lsim(([1.0], [tau, 1.0]), x, t, X0=[x[0] * tau],
                                        interp=True)
     np.testing.assert_allclose(_lag(grid, x, tau), expected, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.004, 0.0103, 0.0216])
+def test_the_delay_shift_is_x_at_t_minus_delay_per_segment(delay):
+    """x(t - delay), linear between samples (exact for a ramp), held at each segment's first
+    value until the delay has passed; two segments, each shifted on its own."""
+    h = 0.004
+    t = np.arange(0.0, 2.0, h)
+    x = np.column_stack([3.0 + 2.0 * t, -1.0 + 0.5 * t])
+    grid = Grid(t=t, h=h, segments=[(0, 200), (200, t.size)])
+    out = _shift(grid, x, delay)
+    for a, b in grid.segments:
+        tt = t[a:b]
+        want = np.column_stack([3.0 + 2.0 * np.maximum(tt - delay, tt[0]),
+                                -1.0 + 0.5 * np.maximum(tt - delay, tt[0])])
+        late = tt - delay >= tt[0] - 1e-12  # past the hold at the segment's start
+        np.testing.assert_allclose(out[a:b][late], want[late], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(out[a:b][~late], x[a][None, :].repeat((~late).sum(), 0),
+                                   rtol=0, atol=1e-12)

@@ -167,6 +167,45 @@ def test_supervisor_gain_rate_and_sign():
     assert "z.k_p1 = -0.1 changed sign" in sup.gains(0.0, g)
 
 
+def test_supervisor_gain_bound_is_the_larger_of_relative_and_absolute():
+    """|theta - theta0| <= max(0.5 |theta0|, 1.0): z's k_i (-0.035) may move by 1.0 (its
+    relative bound would be 0.0175), x's k_p1 (1.8) by 1.0 too (0.9 relative), y's k_p2
+    (2.45) by 1.225 (the relative one); just past each bound is a breach."""
+    for (r, c), bound in (((2, 2), 1.0), ((0, 0), 1.0), ((1, 1), 0.5 * 2.45)):
+        inside, outside = START.copy(), START.copy()
+        inside[r, c] += 0.99 * bound
+        outside[r, c] += 1.01 * bound
+        assert Supervisor(START).gains(0.0, inside) is None, (r, c)
+        assert "left its bound" in Supervisor(START).gains(0.0, outside), (r, c)
+    assert np.allclose(Supervisor(START).bound, [1.0, 1.25, 1.0, 1.0, 1.225, 1.0, 1.0, 1.35,
+                                                 1.0])
+
+
+def test_supervisor_keeps_the_sign_of_p_and_damping_zero_included_not_of_k_i():
+    wide = SupervisorLimits(gain_rel=5.0, gain_abs=5.0)
+    for (r, c), value in (((0, 1), -0.3), ((1, 1), 0.0), ((2, 0), 0.0)):
+        g = START.copy()
+        g[r, c] = value
+        label = f"{'xyz'[r]}.{('k_p1', 'k_p2')[c]}"
+        assert f"gain {label} = {value:.4g} changed sign" in Supervisor(START, wide).gains(0.0, g)
+    g = START.copy()
+    g[2, 2] = 0.2  # z's k_i from -0.035 to 0.2: an integral may change sign
+    assert Supervisor(START, wide).gains(0.0, g) is None
+
+
+def test_supervisor_gain_rate_is_tick_to_tick():
+    """Steps of 0.005 every 0.02 s are 0.25 /s, under k_p2's 0.61 /s however far they add
+    up; one step of 0.015 is 0.75 /s."""
+    sup = Supervisor(START)
+    g = START.copy()
+    for k in range(20):
+        g[1, 1] = START[1, 1] + 0.005 * k
+        assert sup.gains(0.02 * k, g) is None, k
+    assert sup.max_rate_fraction == pytest.approx(0.25 / (0.25 * 2.45))
+    g[1, 1] += 0.015
+    assert "y.k_p2 changing at 0.75/s" in sup.gains(0.4, g)
+
+
 @pytest.mark.parametrize("tick, reason", [
     ((0.5, 40.0, 0.6, 0.1, 0.01), "tilt 40.0 deg above 30 deg"),
     ((0.5, 2.0, 0.95, 0.1, 0.01), "thrust 0.950 outside [0.08, 0.92]"),
@@ -175,6 +214,8 @@ def test_supervisor_gain_rate_and_sign():
     ((0.5, 2.0, 0.6, 0.1, 0.5), "watchdog: the position estimate is 0.500 s old"),
     ((0.9, 2.0, 0.6, 0.1, 0.01), "watchdog: 0.500 s since the last setpoint (limit 0.3 s)"),
     ((0.5, float("nan"), 0.6, 0.1, 0.01), "tilt not finite"),
+    ((0.5, 2.0, 0.6, 0.1, float("nan")), "watchdog: the position estimate is nan s old"),
+    ((0.5, 2.0, 0.6, 0.1, float("inf")), "watchdog: the position estimate is inf s old"),
 ])
 def test_supervisor_tick_bounds(tick, reason):
     sup = Supervisor(START)

@@ -89,6 +89,24 @@ def test_projection_moves_an_infeasible_point_and_keeps_a_feasible_one():
     assert np.array_equal(projected[0], projected[1])  # PX4 shares x and y
 
 
+def test_x_and_y_fly_the_projection_of_their_mean():
+    """PX4 shares x and y: in the identity metric their common minimizer is the mean of the
+    two estimates, so two estimates 0.1 % either side of a point of F both fly that point
+    (not either estimate)."""
+    fs = SETS["x500"]
+    row = fs.rows[0]
+    k = row[pr.R_K0] + 0.3 * (row[pr.R_K1] - row[pr.R_K0])
+    p = row[pr.R_P0] + 0.3 * (row[pr.R_P1] - row[pr.R_P0])
+    i_lo = max(row[pr.R_I0], 0.0)
+    i = i_lo + 0.3 * (min(row[pr.R_I1], k * pr.image_factor.py_func(p)) - i_lo)
+    assert pr.feasible_px4.py_func(row, fs.kmax, k, p, i)
+    law = np.array(pr.inverse_px4.py_func(k, p, i, 1e9))
+    rest = fs.project(np.zeros((6, 3)))[2:]
+    out = fs.project(np.vstack([1.001 * law, 0.999 * law, rest]))
+    assert np.allclose(out[0], law, rtol=1e-12, atol=0) and np.array_equal(out[0], out[1])
+    assert np.array_equal(out[2:], rest) and fs.contains(out)
+
+
 def test_a_planted_bug_in_the_projection_is_caught(monkeypatch):
     """The retraction with one bound ignored (I_min) leaves the set: the property fails."""
     fs = SETS["x500"]

@@ -19,6 +19,7 @@ from rcac_companion.flight.ringing import (
     swings,
     tilt_deg,
     watch_samples,
+    window_figures,
 )
 
 RATE_HZ = 50.0  # the flight's state samples (position estimates at the setpoint rate)
@@ -210,6 +211,45 @@ def test_helpers_against_their_definitions():
     q = euler321_to_quaternion(e)
     back = np.array([roll_pitch(*qq) for qq in q])
     assert np.allclose(back, quaternion_to_euler321(q)[:, :2], atol=1e-12)
+
+
+def test_window_rate_rms_and_swings_are_about_the_window_mean():
+    """A gyro bias is not ringing: for B cos(2 pi f t) + bias over whole periods the rate's
+    RMS about its mean is B / sqrt(2) and the swings are 2 f W, whatever the bias (a bias
+    past +-h would otherwise hold the rate on one side and count no swing at all)."""
+    f, seconds, amp = 2.0, 4.0, math.radians(10.0)
+    t = np.arange(0.0, seconds, 0.002)
+    angle = amp * np.sin(2 * np.pi * f * t)
+    b = 2 * np.pi * f * amp
+    for bias in (0.0, 0.8, -1.5):
+        std, rms, n, ratio = window_figures(angle, b * np.cos(2 * np.pi * f * t) + bias, 0.3)
+        assert std == pytest.approx(10.0 / math.sqrt(2), rel=1e-6)
+        assert rms == pytest.approx(b / math.sqrt(2), rel=1e-6), bias
+        assert n == 2 * f * seconds and ratio == pytest.approx(1.0, rel=1e-3), (bias, n)
+
+
+def test_rate_noise_inside_the_hysteresis_counts_no_swing():
+    """The swings are counted past +-h, h half the rate limit (0.3 rad/s at the floors): a
+    hover's rate noise of 0.05 rad/s (h = 6 sigma) never gets there, so a whole flight of it
+    counts none, though its rate crosses zero at every other sample."""
+    t, roll, pitch, p, q = calm(60.0, rate_rad_s=0.05)
+    w = run(t, roll, pitch, p, q)
+    assert np.count_nonzero(np.diff(np.sign(p))) > 1000
+    assert w.verdict is None
+    assert [w.report()["worst_window"][a]["swings"] for a in ("roll", "pitch")] == [0, 0]
+
+
+def test_mission_tilt_counts_the_vertical_acceleration_in_ned():
+    """Thrust holds g - a_z (NED, z down): climbing at 4.9 m/s^2 (a_z = -4.9) while
+    accelerating 2 m/s^2 north asks atan(2 / (g + 4.9)); descending as fast, atan(2 / (g -
+    4.9))."""
+    g = 9.80665
+    for a_z in (-4.9, 4.9):
+        def reference(t, a_z=a_z):
+            return np.array([t * t, 0.0, 0.5 * a_z * t * t]), np.array([2.0 * t, 0.0, a_z * t])
+
+        assert mission_tilt_deg(reference, 5.0) == pytest.approx(
+            math.degrees(math.atan2(2.0, g - a_z)), rel=1e-9), a_z
 
 
 def test_mission_tilt_closed_form():
