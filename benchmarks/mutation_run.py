@@ -701,7 +701,7 @@ MUTANTS: list[Mutant] = [
     _m("attitude_flights-05", AF, "angles interpolated without unwrapping (yaw across +-pi)",
        ("    if angular:\n        v = np.unwrap(v, axis=0)\n", "")),
     _m("attitude_flights-06", AF, "replay starts level (the flight's roll and pitch ignored)",
-       ("model.x[6:10] = euler321_to_quaternion(np.asarray(e0, dtype=float)[None, :])[0]\n",
+       ("    model.x[6:10] = euler321_to_quaternion(np.asarray(e0, dtype=float)[None, :])[0]\n",
         "")),
     _m("attitude_flights-07", AF, "replay starts without the flight's body rates",
        ("    model.x[10:13] = w0\n", "")),
@@ -894,7 +894,13 @@ def main(argv=None) -> int:
                                   check=True, capture_output=True, text=True).stdout
         else:
             text = (src / m.path).read_text()
-        _apply(text, m)
+        mutated = _apply(text, m)
+        if m.path.endswith(".py"):  # a mutant that does not compile would count as killed
+            try:
+                compile(mutated, m.path, "exec")
+            except SyntaxError as exc:
+                raise SystemExit(f"{m.ident}: the mutated {m.path} does not compile: "
+                                 f"{exc}") from None
     if args.list or args.check:
         for m in mutants:
             eq = f"  [equivalent: {m.equivalent}]" if m.equivalent else ""

@@ -107,6 +107,42 @@ def test_x_and_y_fly_the_projection_of_their_mean():
     assert np.array_equal(out[2:], rest) and fs.contains(out)
 
 
+def test_every_gain_the_set_admits_keeps_the_tables_phase_margin():
+    """On the margin boundary of roll and pitch (K at the set's own limit, at the tables'
+    grid rate P and between their rate I points, where the interpolation is least sure), a
+    gain the set admits keeps the margin the tables hold (45 + PM_TABLE_SLACK_DEG) in every
+    environment the set was built for: the interpolation's error stays inside the 3 % the
+    limit is taken lower (MARGIN_SAFETY)."""
+    from rcac_companion.transfer.px4_mapping import PM_TABLE_SLACK_DEG
+
+    checked, worst = 0, math.inf
+    for name, fs in SETS.items():
+        vehicle = X500 if name == "x500" else SIH_QUADX
+        base = fs.project(np.zeros((6, 3)))
+        for r, axis, k_name in ((2, "roll", "MC_ROLL_P"), (3, "pitch", "MC_PITCH_P")):
+            row = fs.rows[r]
+            unit = row[pr.R_UNIT]
+            gp = np.geomspace(row[pr.R_GP0], row[pr.R_GP1], fs.kmax.shape[1])
+            gi = np.linspace(0.0, row[pr.R_GI1], fs.kmax.shape[2])
+            for p in gp[:-1]:
+                for i in 0.5 * (gi[:-1] + gi[1:]):
+                    k = pr.margin_limit.py_func(row, fs.kmax, p * unit, i * unit) * (1 - 1e-9)
+                    if k >= row[pr.R_K1] or k * p < i:  # K the larger root: k > I / P
+                        continue
+                    g = base.copy()
+                    g[r + 1] = pr.inverse_px4.py_func(k, p * unit, i * unit, 1e9)
+                    if not fs.contains(g):
+                        continue
+                    values = gains_to_px4(g, vehicle).values
+                    assert values[k_name] == pytest.approx(k, rel=1e-6)
+                    pm = min(axis_margins(axis, values, vehicle, env).attitude_phase_margin_deg
+                             for env in ENVS.values())
+                    worst = min(worst, pm)
+                    checked += 1
+    assert checked >= 100
+    assert worst >= 45.0 + PM_TABLE_SLACK_DEG, worst
+
+
 def test_a_planted_bug_in_the_projection_is_caught(monkeypatch):
     """The retraction with one bound ignored (I_min) leaves the set: the property fails."""
     fs = SETS["x500"]
