@@ -20,8 +20,10 @@ module's test subset (``-m "not slow"``, ``-x``) with a timeout, and record kill
 failed, errored or timed out) or survived. Equivalent mutants (no observable behaviour
 changes) are marked in the list with the reason and left out of the kill rate.
 
-Usage (by hand, not part of the test suite; about 30 min per full pass of the 171 mutants
-on one core, most of it numba recompiling; ``--workers 2`` halves that on 2 cores):
+Usage (by hand, not part of the test suite; about 30 min per full pass of the first 171
+mutants on one core, most of it numba recompiling, and 4 min for the 32 of issues 17 and 19
+(docs/mutation.md); ``--workers 2`` halves that on 2 cores). Every mutated ``.py`` must
+compile (a syntax error would count as killed):
 
     python benchmarks/mutation_run.py --rev e4a87cd --out /tmp/before.json   # tests then
     python benchmarks/mutation_run.py --out /tmp/after.json                  # working tree
