@@ -221,3 +221,13 @@ def test_a_wrong_profile_predicts_it_worse(flown, change):
     bad = predict_attitude_flight(flight, wrong, TargetEnvironment(), seeds=1)
     assert bad["roll_fit_pct"] < right["roll_fit_pct"] - 5, (bad, right)
     assert bad["pitch_fit_pct"] < right["pitch_fit_pct"] - 5, (bad, right)
+
+
+@pytest.mark.parametrize("t0, t1, frames", [(1.05, 1.45, 41), (0.0, 1.0, 101), (3.0, 3.004, 1),
+                                            (2.0, 2.015, 2)])
+def test_span_times_keep_a_spans_last_whole_frame(t0, t1, frames):
+    from rcac_companion.transfer.attitude_flights import span_times
+
+    t = span_times((t0, t1), 0.01)
+    assert t.size == frames and t[0] == t0 and t[-1] <= t1 + 1e-9
+    assert np.allclose(np.diff(t), 0.01)

@@ -191,7 +191,9 @@ def load_attitude_flight(path: Path) -> AttitudeFlight | None:
 
 def span_times(span: tuple[float, float], frame_s: float) -> np.ndarray:
     """The frame times of a span's replay [s]: from its start, ``frame_s`` apart."""
-    n = int(math.floor((span[1] - span[0]) / frame_s)) + 1
+    # a span of a whole number of frames keeps its last one (1.05-1.45 s at 0.01 s: 41
+    # frames; the float quotient 39.999... floored to 39 dropped it)
+    n = int(math.floor((span[1] - span[0]) / frame_s + 1e-9)) + 1
     return span[0] + frame_s * np.arange(n)
 
 
