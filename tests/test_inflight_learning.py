@@ -381,7 +381,11 @@ def test_a_link_drop_mid_learning_saves_partial_gains_and_uploads_nothing(x500_g
         v.table.set("COM_DL_LOSS_T", 5)
         before = float(v.table["MPC_XY_P"])
         proc = subprocess.Popen([sys.executable, "-m", "rcac_companion.cli", "fly",
-                                 *learning_args(v, x500_gains, "--upload-learned"), "--json"],
+                                 # the tracking bound widened: this test is the link's (a
+                                 # loaded CI machine once held the 250-Hz-of-wall law back
+                                 # into a 1.00-m transient 1 s into offboard, before the cut)
+                                 *learning_args(v, x500_gains, "--upload-learned",
+                                                "--learn-max-error", "3"), "--json"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 env=env)
         assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 60.0)
