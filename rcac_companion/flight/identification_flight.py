@@ -742,31 +742,13 @@ class IdentificationFlight(OffboardFlight):
         self.streams.start()
 
     async def _fly(self) -> None:
-        plan, ap = self.plan, self.ap
+        plan = self.plan
         await self._wait(lambda: self.tel.position is not None, plan.link_timeout_s * 5,
                          "a first position estimate", check=False)
         await self._prepare()
         if self.stop_event.is_set():  # Ctrl-C while the log profile or the streams were set
             raise FlightAbort(self.stop_reason)
-        self.home = self.tel.position.copy()
-        self.origin = self.home + np.array([0.0, 0.0, -plan.mission.start_altitude_m])
-        self.event("info", f"home (local NED) {np.round(self.home, 2).tolist()}, hold point "
-                   f"{np.round(self.origin, 2).tolist()}")
-        self._notify("origin", self.origin.copy())
-        self.phase = "takeoff"
-        await ap.action.arm()
-        self.event("info", "armed")
-        await ap.action.takeoff()
-        target_z = self.origin[2]
-        await self._wait(lambda: self.tel.in_air and self.tel.mode == "HOLD"
-                         and abs(self.tel.position[2] - target_z) < 0.3,
-                         plan.takeoff_timeout_s, "take-off to the identification altitude")
-        self.phase = "transfer"
-        here = self.tel.position.copy()
-        self._send(here, np.zeros(3), plan.mission.yaw_rad)
-        await self._offboard_call("start")
-        self.event("info", "offboard started")
-        self.timing.stream_started(self.now())
+        here = await self._take_off_into_offboard("hold point", "the identification altitude")
         await self._line(here, self.origin)
         self.phase = "mission"  # the geofence and the drift from the hold point are watched
         self.mission_t0 = self.now()

@@ -56,9 +56,9 @@ from pathlib import Path
 import numpy as np
 
 from rcac_companion.errors import RcacError
+from rcac_companion.flight.identification_flight import euler_to_quaternion, tilt_deg
 from rcac_companion.flight.learning_supervisor import Supervisor, SupervisorLimits
 from rcac_companion.flight.offboard_flight import FlightAbort, FlightPlan, OffboardFlight
-from rcac_companion.flight.ringing import roll_pitch
 from rcac_companion.learning.controller import ControllerOptions, force_to_attitude, ppi_loop
 from rcac_companion.learning.rcac import realize_filter
 
@@ -69,21 +69,6 @@ THRUST_CLIP = (0.02, 0.98)  # the normalized thrust sent is clipped here (the su
 RELATIVE_FLOOR = 0.2  # gain units (SI): see InFlightLearningFlight.report
 _ppi = ppi_loop.py_func
 _force_to_attitude = force_to_attitude.py_func
-
-
-def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, ...]:
-    """(w, x, y, z) body FRD -> NED of 3-2-1 Euler angles [rad] (as MAVSDK builds it)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
-def tilt_deg(q) -> float:
-    """Angle between body z and the vertical of a quaternion (w, x, y, z) [deg]."""
-    roll, pitch = roll_pitch(*q)
-    return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
 
 
 # ---------------------------------------------------------------- start gains

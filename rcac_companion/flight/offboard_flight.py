@@ -575,27 +575,7 @@ class OffboardFlight:
                          "a first position estimate", check=False)
         await ap.telemetry.set_rate_position_velocity_ned(plan.rate_hz)
         await ap.telemetry.set_rate_attitude_euler(plan.rate_hz)
-        self.home = self.tel.position.copy()
-        self.origin = self.home + np.array([0.0, 0.0, -plan.mission.start_altitude_m])
-        self.event("info", f"home (local NED) {np.round(self.home, 2).tolist()}, mission origin "
-                   f"{np.round(self.origin, 2).tolist()}")
-        self._notify("origin", self.origin.copy())
-        # take-off
-        self.phase = "takeoff"  # to MIS_TAKEOFF_ALT, set to the start altitude with the gains
-        await ap.action.arm()
-        self.event("info", "armed")
-        await ap.action.takeoff()
-        target_z = self.origin[2]
-        await self._wait(lambda: self.tel.in_air and self.tel.mode == "HOLD"
-                         and abs(self.tel.position[2] - target_z) < 0.3,
-                         plan.takeoff_timeout_s, "take-off to the start altitude")
-        # offboard: a setpoint first, then the mode
-        self.phase = "transfer"
-        here = self.tel.position.copy()
-        self._send(here, np.zeros(3), plan.mission.yaw_rad)
-        await self._offboard_call("start")
-        self.event("info", "offboard started")
-        self.timing.stream_started(self.now())
+        here = await self._take_off_into_offboard("mission origin", "the start altitude")
         start = plan.start_point() + self.origin
         await self._line(here, start)
         await self._hold_at(start, plan.hold_s)
@@ -606,6 +586,34 @@ class OffboardFlight:
         # hold and land
         self.phase = "landing"
         await self._land()
+
+    async def _take_off_into_offboard(self, origin_name: str, altitude_name: str
+                                      ) -> np.ndarray:
+        """Home and origin from the first estimate (the origin ``start_altitude_m`` above
+        home), arm, PX4's take-off to the origin's height (MIS_TAKEOFF_ALT, set with the
+        gains) until Hold, then offboard: a setpoint where the vehicle is first (PX4 refuses
+        offboard without a stream), then the mode. Returns that position (local NED [m])."""
+        plan, ap = self.plan, self.ap
+        self.home = self.tel.position.copy()
+        self.origin = self.home + np.array([0.0, 0.0, -plan.mission.start_altitude_m])
+        self.event("info", f"home (local NED) {np.round(self.home, 2).tolist()}, {origin_name} "
+                   f"{np.round(self.origin, 2).tolist()}")
+        self._notify("origin", self.origin.copy())
+        self.phase = "takeoff"
+        await ap.action.arm()
+        self.event("info", "armed")
+        await ap.action.takeoff()
+        target_z = self.origin[2]
+        await self._wait(lambda: self.tel.in_air and self.tel.mode == "HOLD"
+                         and abs(self.tel.position[2] - target_z) < 0.3,
+                         plan.takeoff_timeout_s, f"take-off to {altitude_name}")
+        self.phase = "transfer"
+        here = self.tel.position.copy()
+        self._send(here, np.zeros(3), plan.mission.yaw_rad)
+        await self._offboard_call("start")
+        self.event("info", "offboard started")
+        self.timing.stream_started(self.now())
+        return here
 
     def _send(self, pos: np.ndarray, vel: np.ndarray, yaw: float) -> None:
         from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
