@@ -119,7 +119,7 @@ POSITION_BOUND_M = 1.0e3   # a learning run this far off, or spinning this fast,
 RATE_BOUND_RAD_S = 1.0e2   # stopping early keeps diverging runs cheap (they cost most in tune)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _vehicle_wrench(x, thrust, tx, ty, tz, ext, rmat, dx):
     """Rotors between the law and the rigid body (:mod:`.vehicle_plant`): the derivative of
     the rotor states into ``dx`` for the commanded wrench (thrust [N], torque [N m]); returns
@@ -153,7 +153,7 @@ def _vehicle_wrench(x, thrust, tx, ty, tz, ext, rmat, dx):
     return t_out, tx_out, ty_out, tz_out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _vehicle_derivative(x, thrust, tx, ty, tz, mass, jxx, jyy, jzz, g, ext, rmat, dx):
     """The rigid body with the rotors' wrench and the airframe's drag (no wind)."""
     t_r, tx_r, ty_r, tz_r = _vehicle_wrench(x, thrust, tx, ty, tz, ext, rmat, dx)
@@ -176,7 +176,7 @@ def _vehicle_derivative(x, thrust, tx, ty, tz, mass, jxx, jyy, jzz, g, ext, rmat
     return t_r, tx_r, ty_r, tz_r
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc, nf, offs,
                     r_z, r_theta, adapt, fixed_theta, ext, rmat, proj, kmax, work):
     """Derivative of the closed-loop state ``x`` at time ``t`` [s] into ``dx``; the signals of
@@ -294,7 +294,7 @@ def closed_loop_rhs(t, x, dx, out, plant, opts, kind, traj, yaw_ref, fa, fb, fc,
                               jzz, g, dx)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _check(x):
     for i in range(x.size):
         if not math.isfinite(x[i]):
@@ -305,7 +305,7 @@ def _check(x):
     return STATUS_OK
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _record_stage(stages, k, s, out):
     for i in range(6):
         for j in range(4):
@@ -392,7 +392,7 @@ STATUS_BUFFER_FULL, STATUS_STEP_COLLAPSED = 3, 4
 MIN_STEP_S = 1e-10
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _record_row(hist, row, t, x, out):
     hist[row, HIST_T] = t
     for j in range(BODY_SIZE):

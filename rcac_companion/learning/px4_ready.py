@@ -58,14 +58,14 @@ margin, the mapping's margin step then finds nothing to lower)."""
 INSET = 1e-6      # bounds taken this far (relative) inside PX4's (and the margin limit)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False)
 def image_factor(p):
     """``(sqrt(1 + P) - 1)^2``: the largest I / K the law can stand for at damping P."""
     g = math.sqrt(1.0 + p) - 1.0
     return g * g
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def margin_limit(row, kmax, p, i):
     """K_pm(P, I) of a row's table of log K_pm (``kmax``; inf without one): bilinear in
     log K_pm over the grid (a continuous limit, so that the projected law stays continuous
@@ -90,7 +90,7 @@ def margin_limit(row, kmax, p, i):
     return MARGIN_SAFETY * math.exp(lk)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def feasible_px4(row, kmax, k, p, i):
     """Whether (K, P, I) (physical) lies in the row's feasible set."""
     if not (row[R_P0] <= p <= row[R_P1] and row[R_K0] <= k <= row[R_K1]
@@ -101,7 +101,7 @@ def feasible_px4(row, kmax, k, p, i):
     return k <= margin_limit(row, kmax, p, i)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def forward_px4(kp1, kp2, ki, p):
     """PX4's (K, I) for the law's gains at damping ``p`` (the matched mapping keeping the
     law's stiffness a and integral c, I = c / K as the mapping computes it; K = a / (2 P)
@@ -115,7 +115,21 @@ def forward_px4(kp1, kp2, ki, p):
     return k, (c / k if k > 0.0 else a - p * k)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
+def in_set(kp1, kp2, ki, row, kmax):
+    """Whether one loop's law gains lie in its feasible set as the projection tests them
+    (and leaves them unchanged): damping and stiffness positive, a real root of the mapping,
+    and its (K, P, I) in F."""
+    if not kp2 > 0.0:
+        return False
+    a = kp1 * (1.0 + kp2) + ki
+    if not (a > 0.0 and a * a - 4.0 * kp2 * ki * kp1 >= 0.0):
+        return False
+    k, i = forward_px4(kp1, kp2, ki, kp2)
+    return feasible_px4(row, kmax, k, kp2, i)
+
+
+@njit(cache=True, _nrt=False)
 def inverse_px4(k, p, i, near):
     """The law's (k_p1, k_p2, k_i) of PX4's (K, P, I) (physical), the root nearest ``near``;
     k_i = I K / k_p1, so that its sign is I's."""
@@ -134,31 +148,34 @@ def inverse_px4(k, p, i, near):
     return kp1, p, ki
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _damping_for(row, kmax, p, i, k):
     """The smallest damping P >= ``p`` on the margin table's grid (within the P range) whose
     margin limit allows K = ``k`` at integral ``i``; 0 where none does."""
     n_p = kmax.shape[1]
     lo, hi = math.log(row[R_GP0]), math.log(row[R_GP1])
-    for j in range(n_p):
+    p_floor = row[R_P0] * (1.0 + INSET)
+    j0 = 0
+    if p > p_floor and hi > lo:
+        # a grid point a whole grid step below p stays below it (clipped too): start one
+        # below p's grid cell instead of taking the exp of every point up to it
+        f = (math.log(p / row[R_UNIT]) - lo) / (hi - lo) * (n_p - 1)
+        j0 = min(max(int(math.floor(f)) - 1, 0), n_p - 1)
+    for j in range(j0, n_p):
         pj = math.exp(lo + (hi - lo) * j / (n_p - 1)) * row[R_UNIT]
-        pj = min(max(pj, row[R_P0] * (1.0 + INSET)), row[R_P1] * (1.0 - INSET))
+        pj = min(max(pj, p_floor), row[R_P1] * (1.0 - INSET))
         if pj >= p and margin_limit(row, kmax, pj, i) >= k:
             return pj
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def project_loop(kp1, kp2, ki, row, kmax):
     """The retraction of one loop's gains onto its feasible set (module docstring). It aims
     a further INSET inside the bounds that :func:`feasible_px4` checks, so that the round
     trip through the inverse mapping lands inside."""
-    if kp2 > 0.0:
-        k, i = forward_px4(kp1, kp2, ki, kp2)
-        a = kp1 * (1.0 + kp2) + ki
-        if a > 0.0 and a * a - 4.0 * kp2 * ki * kp1 >= 0.0 and feasible_px4(row, kmax, k, kp2,
-                                                                               i):
-            return kp1, kp2, ki
+    if in_set(kp1, kp2, ki, row, kmax):
+        return kp1, kp2, ki
     lo, hi = 1.0 + INSET, 1.0 - INSET
     k0, k1 = row[R_K0] * lo, row[R_K1] * hi
     i0, i1 = row[R_I0] * lo, row[R_I1] * hi
@@ -167,12 +184,14 @@ def project_loop(kp1, kp2, ki, row, kmax):
     i = min(max(i, i0), i1)
     g = image_factor(p) * (1.0 - 2.0 * INSET)
     for _ in range(2):  # a lower I can only allow a larger K_pm: a second pass settles it
-        if k > margin_limit(row, kmax, p, i) * hi:  # the margin: more damping first
+        lim = margin_limit(row, kmax, p, i)
+        if k > lim * hi:  # the margin: more damping first
             p_up = _damping_for(row, kmax, p, i, k / hi)
             if p_up > 0.0:
                 p = p_up
                 g = image_factor(p) * (1.0 - 2.0 * INSET)
-        k_up = min(k1, margin_limit(row, kmax, p, i) * hi)
+                lim = margin_limit(row, kmax, p, i)
+        k_up = min(k1, lim * hi)
         k = min(max(k, k0), k_up)
         if i > k * g:
             if k * g >= i0:
@@ -185,7 +204,7 @@ def project_loop(kp1, kp2, ki, row, kmax):
     return inverse_px4(k, p, i, kp1)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def _inverse3(a, out):
     """``out`` = the inverse of the symmetric 3x3 ``a`` (cofactors)."""
     c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
@@ -203,34 +222,39 @@ def _inverse3(a, out):
     out[2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) / det
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def _violation(th, row, kmax):
-    """The largest violation of the constraints on (K, I) at damping th[1], relative, and
-    which: 0 none, 1 K too large, 2 K too small, 3 I too small, 4 I too large (range or
+    """The largest violation of the constraints on (K, I) at damping th[1], relative, which,
+    and the value of that constraint (as :func:`_constraint` computes it, bit for bit):
+    which is 0 none, 1 K too large, 2 K too small, 3 I too small, 4 I too large (range or
     image); the target is a further 2 INSET inside."""
     p = th[1]
     k, i = forward_px4(th[0], p, th[2], p)
-    worst, which = 0.0, 0
+    worst, which, h = 0.0, 0, 0.0
     k_up = row[R_K1]
-    v = (k - k_up * (1.0 - 2.0 * INSET)) / max(k_up, 1e-12)
+    c = k - k_up * (1.0 - 2.0 * INSET)
+    v = c / max(k_up, 1e-12)
     if v > worst:
-        worst, which = v, 1
+        worst, which, h = v, 1, c
     if row[R_K0] > 0.0:
-        v = (row[R_K0] * (1.0 + 2.0 * INSET) - k) / row[R_K0]
+        c = row[R_K0] * (1.0 + 2.0 * INSET) - k
+        v = c / row[R_K0]
         if v > worst:
-            worst, which = v, 2
+            worst, which, h = v, 2, c
     if row[R_I0] > 0.0:
-        v = (row[R_I0] * (1.0 + 2.0 * INSET) - i) / row[R_I0]
+        c = row[R_I0] * (1.0 + 2.0 * INSET) - i
+        v = c / row[R_I0]
         if v > worst:
-            worst, which = v, 3
+            worst, which, h = v, 3, c
     i_up = min(row[R_I1], k * image_factor(p)) * (1.0 - 3.0 * INSET)
-    v = (i - i_up) / max(abs(i_up), 1e-12)
+    c = i - i_up
+    v = c / max(abs(i_up), 1e-12)
     if v > worst:
-        worst, which = v, 4
-    return worst, which
+        worst, which, h = v, 4, c
+    return worst, which, h
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def _constraint(th, row, kmax, which):
     """The value of constraint ``which`` (see :func:`_violation`) at th, <= 0 when met."""
     p = th[1]
@@ -244,7 +268,7 @@ def _constraint(th, row, kmax, which):
     return i - min(row[R_I1], k * image_factor(p)) * (1.0 - 3.0 * INSET)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def project_metric(th, metric, row, kmax, work):
     """Project one loop's gains ``th`` (3, in place) onto its feasible set in the metric of
     the retrospective cost: ``min (theta - theta*)' A (theta - theta*)`` over F, with
@@ -252,13 +276,14 @@ def project_metric(th, metric, row, kmax, work):
     I are met by up to four linearized steps (gradient by differences) in the metric
     restricted to that hyperplane when it is active; :func:`project_loop` then settles what
     is left, so the result lies in F, and a point of F is returned unchanged."""
+    if not in_set(th[0], th[1], th[2], row, kmax):
+        _project_outside(th, metric, row, kmax, work)
+
+
+@njit(cache=True, _nrt=False)
+def _project_outside(th, metric, row, kmax, work):
+    """:func:`project_metric` of gains known to lie outside F."""
     kp2 = th[1]
-    if kp2 > 0.0:
-        k, i = forward_px4(th[0], kp2, th[2], kp2)
-        a = th[0] * (1.0 + kp2) + th[2]
-        if a > 0.0 and a * a - 4.0 * kp2 * th[2] * th[0] >= 0.0 and feasible_px4(row, kmax, k,
-                                                                                 kp2, i):
-            return
     w = work[0:3, 0:3]
     _inverse3(metric, w)
     p_lo, p_hi = row[R_P0] * (1.0 + 2.0 * INSET), row[R_P1] * (1.0 - 2.0 * INSET)
@@ -279,10 +304,9 @@ def project_metric(th, metric, row, kmax, work):
                 w[r, c] = work[3 + r, c]
     grad = work[6, 0:3]
     for _ in range(4):
-        worst, which = _violation(th, row, kmax)
+        worst, which, h = _violation(th, row, kmax)
         if which == 0:
             break
-        h = _constraint(th, row, kmax, which)
         for j in range(3):
             if fixed and j == 1:
                 grad[j] = 0.0
@@ -307,7 +331,7 @@ def project_metric(th, metric, row, kmax, work):
     th[0], th[1], th[2] = a, b, c
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _metric(x, off, nf, r_theta, out):
     """A = R_theta + int Phi_f' R_z Phi_f of the CT-RCAC block at ``off`` (3 gains)."""
     ao = off + 4 * nf  # layout of rcac.py: filter states of Phi (3 nf) and u (nf)
@@ -319,7 +343,7 @@ def _metric(x, off, nf, r_theta, out):
         out[r, r] += r_theta[r]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def project_gains(theta, off, rows, kmax, x, offs, nf, r_theta, work):
     """Project the 18 gains ``theta[off:off + 18]`` (LOOPS order) in place, each in the metric
     of its retrospective cost (``x``, ``offs``, ``nf``, ``r_theta``: the CT-RCAC state;
@@ -356,12 +380,8 @@ def project_gains(theta, off, rows, kmax, x, offs, nf, r_theta, work):
             theta[off + 3 * j + c] = th[c]
     for r in range(1, 5):
         o = off + 3 * (r + 1)
-        kp1, kp2, ki = theta[o], theta[o + 1], theta[o + 2]
-        if kp2 > 0.0 and kp1 * (1.0 + kp2) + ki > 0.0:  # in F already: nothing to do
-            k, i = forward_px4(kp1, kp2, ki, kp2)
-            a = kp1 * (1.0 + kp2) + ki
-            if a * a - 4.0 * kp2 * ki * kp1 >= 0.0 and feasible_px4(rows[r], kmax, k, kp2, i):
-                continue
+        if in_set(theta[o], theta[o + 1], theta[o + 2], rows[r], kmax):
+            continue  # in F already: nothing to do (not even its metric)
         if have:
             _metric(x, offs[r + 1], nf[r + 1], r_theta[r + 1], ax)
         else:
@@ -370,7 +390,7 @@ def project_gains(theta, off, rows, kmax, x, offs, nf, r_theta, work):
                     ax[a, c] = 1.0 if a == c else 0.0
         for c in range(3):
             th[c] = theta[o + c]
-        project_metric(th, ax, rows[r], kmax, work)
+        _project_outside(th, ax, rows[r], kmax, work)
         for c in range(3):
             theta[o + c] = th[c]
 
