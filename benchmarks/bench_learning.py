@@ -20,6 +20,14 @@ the mapping clamps, reverses or lowers for the margin as ``fly`` and ``validate`
 ``validate`` prints it), and the learning run's warm wall time (median of N).
 
     python benchmarks/bench_learning.py --px4 [--repeat N] [--hyperparameters H] [--json]
+
+With ``--tolerance``: the accuracy behind ``learn``'s integrator tolerance on a vehicle plant
+(``rcac_companion.learning.learn.VEHICLE_TOLERANCE``): for the same eight vehicle and
+px4-ready runs, per Dormand-Prince rtol (atol = rtol / 100), the largest relative difference
+of any learned gain from the same run at rtol 1e-11 and from scipy's DOP853 at rtol 1e-10
+(``simulate_reference``), the steps and the warm wall time (median of N).
+
+    python benchmarks/bench_learning.py --tolerance [--rtols 1e-8,1e-7,1e-6] [--repeat N]
 """
 
 from __future__ import annotations
@@ -141,13 +149,14 @@ def px4_table(repeat: int, preset: str, as_json: bool) -> int:
                              "clamped": pred["clamped"], "margin": pred["margin"],
                              "learned_m": pred["learned_m"], "baseline_m": pred["baseline_m"],
                              "ratio": pred["ratio"], "learned_truth_m": pred["learned_truth_m"],
-                             "baseline_truth_m": pred["baseline_truth_m"], "warm_s": wall})
+                             "baseline_truth_m": pred["baseline_truth_m"], "warm_s": wall,
+                             "steps": int(run.t.size - 1), "rtol": run.rtol})
     if as_json:
         print(json.dumps(rows, indent=2))
         return 0
     print("| vehicle, mission | learned | values changed | learned / baseline, estimate [m] "
-          "| truth [m] | warm run |")
-    print("|---|---|---|---|---|---|")
+          "| truth [m] | warm run | steps (rtol) |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         if "error" in r:
             print(f"| {r['vehicle']}, {r['mission']} | {r['mode']} | - | {r['error']} | | |")
@@ -156,7 +165,76 @@ def px4_table(repeat: int, preset: str, as_json: bool) -> int:
         bt = r["baseline_truth_m"]
         print(f"| {r['vehicle']}, {r['mission']} | {r['mode']} | {r['changed']} | "
               f"{r['learned_m']:.3f} / {r['baseline_m']:.3f} = {r['ratio']:.2f}x | "
-              f"{lt:.3f} / {bt:.3f} = {lt / bt:.2f}x | {1e3 * r['warm_s']:.0f} ms |")
+              f"{lt:.3f} / {bt:.3f} = {lt / bt:.2f}x | {1e3 * r['warm_s']:.0f} ms | "
+              f"{r['steps']} ({r['rtol']:g}) |")
+    return 0
+
+
+def _vehicle_loops(preset: str):
+    """(vehicle, mission, mode, ClosedLoop) of the eight runs on a vehicle plant (as ``learn
+    --vehicle V --environment px4-gps [--px4-ready]``)."""
+    from rcac_companion.learning.vehicle_plant import (
+        LearningPlant,
+        delays_of,
+        with_vehicle_limits,
+    )
+    from rcac_companion.transfer.px4_mapping import px4_feasible_set
+    from sim.environment import ENVIRONMENTS
+    from sim.vehicles import SIH_QUADX, X500
+
+    env = ENVIRONMENTS["px4-gps"]
+    for vehicle in (X500, SIH_QUADX):
+        feasible = px4_feasible_set(vehicle, {"default": ENVIRONMENTS["default"],
+                                              "px4-gps": env})
+        plant = LearningPlant(vehicle, delays=delays_of(env, "px4-gps"), lumped=True)
+        hp = with_vehicle_limits(load_hyperparameters(preset), vehicle)
+        for mission_name in ("helix", "waypoint"):
+            mission = load_mission(mission_name)
+            yield vehicle.name, mission_name, "vehicle", ClosedLoop(mission, hp, vehicle,
+                                                                    plant=plant)
+            yield vehicle.name, mission_name, "px4-ready", ClosedLoop(
+                mission, hp, vehicle, plant=plant, feasible=feasible)
+
+
+def _largest_rel(gains: np.ndarray, ref: np.ndarray) -> float:
+    """The largest per-gain relative difference (gains below 1e-6 in size count as 1e-6)."""
+    return float(np.max(np.abs(gains - ref) / np.maximum(np.abs(ref), 1e-6)))
+
+
+def tolerance_table(repeat: int, rtols: list[float], preset: str, as_json: bool) -> int:
+    """The accuracy against the tolerance (module docstring)."""
+    rows = []
+    for vehicle, mission, mode, loop in _vehicle_loops(preset):
+        tight = simulate(loop, 100.0, rtol=1e-11, atol=1e-13, chunks=1)
+        dop = gains_of_state(loop, simulate_reference(loop, 100.0, rtol=1e-10,
+                                                      atol=1e-12).y[:, -1])
+        row = {"vehicle": vehicle, "mission": mission, "mode": mode,
+               "tight_vs_dop853": _largest_rel(tight.gains, dop), "rtols": {}}
+        for rtol in rtols:
+            go = functools.partial(simulate, loop, 100.0, rtol=rtol, atol=rtol * 1e-2, chunks=1)
+            run = go()
+            row["rtols"][f"{rtol:g}"] = {
+                "vs_tight": _largest_rel(run.gains, tight.gains),
+                "vs_dop853": _largest_rel(run.gains, dop),
+                "steps": int(run.t.size - 1), "warm_s": timed(go, repeat)}
+        rows.append(row)
+        if not as_json:
+            print(f"{vehicle:9} {mission:8} {mode:9} tight vs DOP853 "
+                  f"{row['tight_vs_dop853']:.1e}: " + "; ".join(
+                      f"rtol {k} {v['vs_tight']:.1e} / {v['vs_dop853']:.1e}, {v['steps']} "
+                      f"steps, {1e3 * v['warm_s']:.0f} ms" for k, v in row["rtols"].items()),
+                  flush=True)
+    if as_json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print("largest relative gain difference vs rtol 1e-11 (vs DOP853 rtol 1e-10), all runs:")
+    for rtol in rtols:
+        k = f"{rtol:g}"
+        print(f"  rtol {k}: {max(r['rtols'][k]['vs_tight'] for r in rows):.1e} "
+              f"({max(r['rtols'][k]['vs_dop853'] for r in rows):.1e}), steps "
+              f"{min(r['rtols'][k]['steps'] for r in rows)}-"
+              f"{max(r['rtols'][k]['steps'] for r in rows)}, warm "
+              f"{1e3 * max(r['rtols'][k]['warm_s'] for r in rows):.0f} ms at most")
     return 0
 
 
@@ -166,10 +244,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--px4", action="store_true",
                         help="the PX4-ready table instead (module docstring)")
+    parser.add_argument("--tolerance", action="store_true",
+                        help="the accuracy against the integrator tolerance on a vehicle plant "
+                        "instead (module docstring)")
+    parser.add_argument("--rtols", default="1e-8,1e-7,3e-7,1e-6,3e-6,1e-5",
+                        help="with --tolerance: the rtols to measure (comma-separated)")
     parser.add_argument("--hyperparameters", default="default")
     args = parser.parse_args(argv)
     if args.px4:
         return px4_table(args.repeat, args.hyperparameters, args.json)
+    if args.tolerance:
+        return tolerance_table(args.repeat, [float(v) for v in args.rtols.split(",")],
+                               args.hyperparameters, args.json)
     results: dict = {"machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
 
     with tempfile.TemporaryDirectory() as cache:

@@ -5,6 +5,8 @@
 - the vehicle plant of the learning run: the ideal default is the paper's model to the bit,
   the rotors' wrench equals the target plant's for the same rotor states, the lags follow;
 - a --px4-ready run's mapped gains need no clamp and no margin step;
+- a run on a vehicle plant integrates at its own default tolerance, whose gains stay within
+  the stated bound of a tight reference (the ideal default keeps rtol 1e-8);
 - bad input (no actuator dynamics, ranges with no feasible gain) is one line.
 """
 
@@ -23,7 +25,13 @@ from rcac_companion.cli import main
 from rcac_companion.errors import RcacError
 from rcac_companion.learning import px4_ready as pr
 from rcac_companion.learning.hyperparameters import load_hyperparameters
-from rcac_companion.learning.learn import ClosedLoop, learn_gains, simulate
+from rcac_companion.learning.learn import (
+    VEHICLE_TOLERANCE,
+    VEHICLE_TOLERANCE_BOUND,
+    ClosedLoop,
+    learn_gains,
+    simulate,
+)
 from rcac_companion.learning.vehicle_plant import (
     LearningPlant,
     delays_of,
@@ -33,6 +41,7 @@ from rcac_companion.missions import load_mission
 from rcac_companion.transfer.loop_margins import attitude_gain_limits, axis_margins
 from rcac_companion.transfer.px4_mapping import (
     gains_to_px4,
+    learning_setup,
     px4_feasible_set,
     with_phase_margin,
 )
@@ -143,6 +152,40 @@ def test_every_gain_the_set_admits_keeps_the_tables_phase_margin():
     assert worst >= 45.0 + PM_TABLE_SLACK_DEG, worst
 
 
+def _damping_for_every_point(row, kmax, p, i, k):
+    """_damping_for as it was written first: every grid point's exp, none skipped."""
+    n_p = kmax.shape[1]
+    lo, hi = math.log(row[pr.R_GP0]), math.log(row[pr.R_GP1])
+    for j in range(n_p):
+        pj = math.exp(lo + (hi - lo) * j / (n_p - 1)) * row[pr.R_UNIT]
+        pj = min(max(pj, row[pr.R_P0] * (1.0 + pr.INSET)), row[pr.R_P1] * (1.0 - pr.INSET))
+        if pj >= p and pr.margin_limit.py_func(row, kmax, pj, i) >= k:
+            return pj
+    return 0.0
+
+
+def test_damping_search_skipping_the_points_below_p_finds_the_same_damping():
+    """_damping_for starts one grid cell below P instead of at the grid's first point: the
+    same damping, bit for bit, for P anywhere in (and at the ends of) the range, on and
+    between the grid points, and K at, below and above the margin limits."""
+    checked = 0
+    for fs in SETS.values():
+        for r in (2, 3):
+            row = fs.rows[r]
+            unit = row[pr.R_UNIT]
+            grid = np.geomspace(row[pr.R_GP0], row[pr.R_GP1], fs.kmax.shape[1]) * unit
+            ps = np.concatenate([grid, np.sqrt(grid[:-1] * grid[1:]), grid * (1 + 1e-15),
+                                 [row[pr.R_P0] * (1.0 + pr.INSET), row[pr.R_P1] * (1 - 1e-7)]])
+            for p in ps:
+                for i in (row[pr.R_I0] * (1.0 + pr.INSET), 0.3 * unit):
+                    lim = pr.margin_limit.py_func(row, fs.kmax, p, i)
+                    for k in (0.5 * lim, lim, 1.5 * lim, 3.0 * lim):
+                        want = _damping_for_every_point(row, fs.kmax, p, i, k)
+                        assert pr._damping_for(row, fs.kmax, p, i, k) == want
+                        checked += want > 0.0
+    assert checked >= 100
+
+
 def test_a_planted_bug_in_the_projection_is_caught(monkeypatch):
     """The retraction with one bound ignored (I_min) leaves the set: the property fails."""
     fs = SETS["x500"]
@@ -210,14 +253,33 @@ def test_vehicle_plant_changes_the_learning_and_lags_follow():
                                                              SIH_QUADX)
     plant = LearningPlant(SIH_QUADX, delays=delays_of(ENVS["px4-gps"], "px4-gps"))
     run, gs = learn_gains(mission, hp, SIH_QUADX, 40.0, plant=plant)
-    ideal, _ = learn_gains(mission, load_hyperparameters("default"), SIH_QUADX, 40.0)
+    ideal, ideal_gs = learn_gains(mission, load_hyperparameters("default"), SIH_QUADX, 40.0)
     assert not np.allclose(run.gains, ideal.gains, rtol=1e-3)
+    assert (run.rtol, run.atol) == VEHICLE_TOLERANCE and (ideal.rtol, ideal.atol) == (1e-8, 1e-10)
+    assert gs.provenance["integrator"].startswith(
+        "adaptive Dormand-Prince 5(4), rtol 1e-6, atol 1e-8, max step 0.1 s (the vehicle")
+    assert ideal_gs.provenance["integrator"] == \
+        "adaptive Dormand-Prince 5(4), rtol 1e-8, atol 1e-10, max step 0.1 s"
     assert gs.provenance["learning_plant"]["feedback_lags"]["environment"] == "px4-gps"
     assert "rotors" in gs.provenance["method"]
     # the lagged position follows the true one within the lag's reach
     x = run.final_state
     d0 = x.size - 12
     assert np.allclose(x[d0:d0 + 3], x[0:3], atol=0.01)
+
+
+def test_vehicle_default_tolerance_keeps_the_gains_within_its_bound():
+    """The vehicle plant's default tolerance (rtol 1e-6, atol 1e-8) against the same run at
+    rtol 1e-11: every learned gain within VEHICLE_TOLERANCE_BOUND (1e-3) relative. The x500
+    waypoint run on the vehicle is the one of the eight measured (bench_learning.py
+    --tolerance) that comes closest (5.3e-4; 1.0e-3 at rtol 3e-6, 1.6e-3 at 1e-5)."""
+    hp, plant, feasible = learning_setup(load_hyperparameters("default"), X500, "vehicle",
+                                         "px4-gps")
+    run, gs = learn_gains(load_mission("waypoint"), hp, X500, plant=plant)
+    assert (run.rtol, run.atol) == VEHICLE_TOLERANCE
+    tight = simulate(run.loop, 100.0, rtol=1e-11, atol=1e-13, chunks=1)
+    rel = np.max(np.abs(run.gains - tight.gains) / np.abs(tight.gains))
+    assert rel <= VEHICLE_TOLERANCE_BOUND, rel
 
 
 @pytest.mark.parametrize("vehicle", ["x500", "sih-quadx"])

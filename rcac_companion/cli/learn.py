@@ -57,7 +57,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        metavar="DEG", help="with --px4-ready: the attitude loops' phase margin "
                        "to hold (default 45, as fly and validate enforce it; 0: none)")
     learn.add_argument("--integrator", choices=("dopri5", "rk4", "ode45"), default="dopri5",
-                       help="dopri5: adaptive Dormand-Prince 5(4), rtol 1e-8 (default); "
+                       help="dopri5: adaptive Dormand-Prince 5(4), rtol 1e-8 (default; on a "
+                       "vehicle plant rtol 1e-6, gains within 1e-3 of rtol 1e-11); "
                        "rk4: fixed-step RK4 (MATLAB's ode4); ode45: Dormand-Prince at "
                        "MATLAB's defaults (RelTol 1e-3, AbsTol 1e-6, max step duration/50)")
     learn.add_argument("--step", type=positive_seconds, default=0.01, metavar="S",

@@ -14,7 +14,10 @@ State vector (float64):
 
 The fast path is a compiled (numba) right-hand side under a compiled adaptive Dormand-Prince
 5(4) integrator (or, on request, fixed-step classic RK4); the reference path hands the same
-right-hand side to ``scipy.integrate.solve_ivp``.
+right-hand side to ``scipy.integrate.solve_ivp``. The right-hand side and its helpers here
+allocate nothing and are compiled without numba's reference counting (``_nrt=False``): the
+counts its array views and calls took were about half of an evaluation (the same floats,
+1.4-2x faster runs). The integrators allocate their stage buffers, so they keep it.
 """
 
 from __future__ import annotations
@@ -663,6 +666,7 @@ class Run:
             per loop Phi_f (3), u_f, z; if asked for.
         stage_weights: (steps, stages) quadrature weights [s] of those stages, such that
             the integral of any recorded signal over the run is sum(weights * signal).
+        rtol, atol: the adaptive integrator's tolerances (None for ``rk4``).
     """
 
     loop: ClosedLoop
@@ -677,6 +681,8 @@ class Run:
     integrator: str = "dopri5"
     stages: np.ndarray | None = None
     stage_weights: np.ndarray | None = None
+    rtol: float | None = None
+    atol: float | None = None
 
     @property
     def position(self) -> np.ndarray:
@@ -765,6 +771,29 @@ INTEGRATORS = ("dopri5", "rk4", "ode45")
 see docs/learning.md); ``rk4``: classic fixed-step Runge-Kutta (MATLAB's ode4);
 ``ode45``: the same Dormand-Prince pair at MATLAB/Simulink's defaults (:data:`ODE45`)."""
 
+IDEAL_TOLERANCE = (1e-8, 1e-10)
+"""``dopri5``'s default (rtol, atol) on the paper's ideal model (``plant`` None)."""
+
+VEHICLE_TOLERANCE = (1e-6, 1e-8)
+"""``dopri5``'s default (rtol, atol) on a vehicle plant (``ClosedLoop.plant`` given: rotors,
+lags, and with ``--px4-ready`` the projection). Measured (benchmarks/bench_learning.py
+``--tolerance``; x500 and sih-quadx, helix and waypoint, vehicle and px4-ready, 100 s): every
+learned gain within 5.3e-4 relative of the same run at rtol 1e-11 and of scipy's DOP853 at
+rtol 1e-10 (the references agree within 1.6e-4 of each other; at rtol 1e-8 the runs are
+within 5.5e-5), against up to 2.2e-3 at rtol 3e-6 and 1.1e-2 at 1e-5; the vehicle model
+itself is uncertain at the percent level. It takes 1.5-2.5x fewer steps than 1e-8."""
+
+VEHICLE_TOLERANCE_BOUND = 1e-3
+"""The largest relative difference of any learned gain at :data:`VEHICLE_TOLERANCE` from a
+tight reference (rtol 1e-11) that the tests accept (measured worst 5.3e-4)."""
+
+
+def default_tolerance(loop: ClosedLoop) -> tuple[float, float]:
+    """``dopri5``'s default (rtol, atol) for ``loop``: :data:`IDEAL_TOLERANCE` on the ideal
+    model, :data:`VEHICLE_TOLERANCE` on a vehicle plant."""
+    return IDEAL_TOLERANCE if loop.plant is None else VEHICLE_TOLERANCE
+
+
 ODE45 = {"rtol": 1e-3, "atol": 1e-6, "max_step_fraction": 1.0 / 50.0}
 """MATLAB/Simulink's variable-step ode45 defaults: RelTol 1e-3, AbsTol 1e-6, the error's
 largest component (not the RMS) against them, and Simulink's 'auto' max step, a fiftieth of
@@ -778,8 +807,8 @@ def simulate(
     step_s: float = 0.01,
     *,
     integrator: str = "dopri5",
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
+    rtol: float | None = None,
+    atol: float | None = None,
     max_step_s: float = 0.1,
     record_step_s: float = 0.01,
     record_stages: bool = False,
@@ -796,7 +825,9 @@ def simulate(
         integrator: ``dopri5`` (adaptive, default), ``rk4`` (fixed step) or ``ode45``
             (Dormand-Prince at MATLAB's defaults, :data:`ODE45`; overrides rtol, atol and
             max_step_s).
-        rtol, atol: ``dopri5`` local error tolerances (relative, absolute).
+        rtol, atol: ``dopri5`` local error tolerances (relative, absolute); None:
+            :func:`default_tolerance` (1e-8, 1e-10 on the ideal model; 1e-6, 1e-8 on a
+            vehicle plant).
         max_step_s: ``dopri5`` largest step [s]; also the coarsest spacing of the record.
         record_step_s: ``rk4`` spacing of the record [s] (a multiple of the step);
             ``dopri5`` records every accepted step.
@@ -817,6 +848,9 @@ def simulate(
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choices: {', '.join(INTEGRATORS)}")
     check_step(duration_s, step_s, "dopri5" if integrator == "ode45" else integrator)
+    default_rtol, default_atol = default_tolerance(loop)
+    rtol = default_rtol if rtol is None else rtol
+    atol = default_atol if atol is None else atol
     x = loop.initial_state()
     if integrator == "rk4":
         status, t_end, hist, stages, weights, step = _run_rk4(
@@ -847,6 +881,7 @@ def simulate(
         outputs=hist[:, HIST_OUT:].copy(), final_state=x, gains=gains,
         status="ok" if status == STATUS_OK else "diverged", message=message, step_s=step,
         integrator=integrator, stages=stages, stage_weights=weights,
+        rtol=None if integrator == "rk4" else rtol, atol=None if integrator == "rk4" else atol,
     )
 
 
@@ -997,13 +1032,26 @@ def gains_of_state(loop: ClosedLoop, x: np.ndarray) -> np.ndarray:
     return loop.outputs(0.0, x)[OUT_THETA:OUT_THETA + 18].reshape(6, 3).copy()
 
 
-def _integrator_provenance(integrator: str, step_s: float, duration_s: float) -> str:
+def _short(x: float) -> str:
+    """1e-08 as ``1e-8``, 2.5e-07 as ``2.5e-7`` (as the provenance has always written them)."""
+    mantissa, exponent = f"{x:.12e}".split("e")
+    return f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
+
+
+def _integrator_provenance(integrator: str, step_s: float, duration_s: float,
+                           rtol: float = IDEAL_TOLERANCE[0],
+                           atol: float = IDEAL_TOLERANCE[1]) -> str:
     if integrator == "rk4":
         return f"fixed-step RK4, step {step_s:g} s"
     if integrator == "ode45":
         return (f"adaptive Dormand-Prince 5(4) at MATLAB ode45 defaults: rtol 1e-3, atol 1e-6, "
                 f"max-norm error, max step {duration_s * ODE45['max_step_fraction']:g} s")
-    return "adaptive Dormand-Prince 5(4), rtol 1e-8, atol 1e-10, max step 0.1 s"
+    line = (f"adaptive Dormand-Prince 5(4), rtol {_short(rtol)}, atol {_short(atol)}, max step "
+            "0.1 s")
+    if (rtol, atol) == VEHICLE_TOLERANCE:
+        line += (f" (the vehicle plant's default: every gain within "
+                 f"{_short(VEHICLE_TOLERANCE_BOUND)} relative of a run at rtol 1e-11)")
+    return line
 
 
 RMS_WINDOW_S = 20.0
@@ -1056,7 +1104,8 @@ def learn_gains(
         "software": f"rcac-companion {__version__}",
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "method": method,
-        "integrator": _integrator_provenance(integrator, run.step_s, duration),
+        "integrator": _integrator_provenance(integrator, run.step_s, duration, run.rtol,
+                                             run.atol),
         "duration_s": duration,
         "randomness": "none: the learning run is deterministic",
         "mission": mission.as_dict(),

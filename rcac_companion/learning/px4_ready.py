@@ -32,6 +32,13 @@ root of ``(1 + P) k_p1^2 - (P K + I) k_p1 + I K = 0`` nearest the unprojected k_
 
 PX4 shares x and y: the x and y estimates are averaged before the projection and both loops
 fly the same projected gains (:func:`project_gains`).
+
+The projection runs at every evaluation of the learning loop's right-hand side, so its
+kernels are compiled without numba's reference counting (``_nrt=False``: they allocate
+nothing and keep no array beyond the call): the counts that every array view and call took
+were more than half of a projection's time (measured: 1.9-2.6 us down to 0.7-0.9 us per
+evaluation, the same floats). A loop whose estimate already lies in F costs one
+:func:`in_set` test, nothing more.
 """
 
 from __future__ import annotations
@@ -65,7 +72,7 @@ def image_factor(p):
     return g * g
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, _nrt=False)
 def margin_limit(row, kmax, p, i):
     """K_pm(P, I) of a row's table of log K_pm (``kmax``; inf without one): bilinear in
     log K_pm over the grid (a continuous limit, so that the projected law stays continuous
@@ -90,7 +97,7 @@ def margin_limit(row, kmax, p, i):
     return MARGIN_SAFETY * math.exp(lk)
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, _nrt=False)
 def feasible_px4(row, kmax, k, p, i):
     """Whether (K, P, I) (physical) lies in the row's feasible set."""
     if not (row[R_P0] <= p <= row[R_P1] and row[R_K0] <= k <= row[R_K1]
@@ -101,7 +108,7 @@ def feasible_px4(row, kmax, k, p, i):
     return k <= margin_limit(row, kmax, p, i)
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, _nrt=False)
 def forward_px4(kp1, kp2, ki, p):
     """PX4's (K, I) for the law's gains at damping ``p`` (the matched mapping keeping the
     law's stiffness a and integral c, I = c / K as the mapping computes it; K = a / (2 P)
@@ -115,7 +122,7 @@ def forward_px4(kp1, kp2, ki, p):
     return k, (c / k if k > 0.0 else a - p * k)
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, _nrt=False)
 def in_set(kp1, kp2, ki, row, kmax):
     """Whether one loop's law gains lie in its feasible set as the projection tests them
     (and leaves them unchanged): damping and stiffness positive, a real root of the mapping,
@@ -204,7 +211,7 @@ def project_loop(kp1, kp2, ki, row, kmax):
     return inverse_px4(k, p, i, kp1)
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, _nrt=False)
 def _inverse3(a, out):
     """``out`` = the inverse of the symmetric 3x3 ``a`` (cofactors)."""
     c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
@@ -222,7 +229,7 @@ def _inverse3(a, out):
     out[2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) / det
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, _nrt=False)
 def _violation(th, row, kmax):
     """The largest violation of the constraints on (K, I) at damping th[1], relative, which,
     and the value of that constraint (as :func:`_constraint` computes it, bit for bit):
@@ -254,7 +261,7 @@ def _violation(th, row, kmax):
     return worst, which, h
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, _nrt=False)
 def _constraint(th, row, kmax, which):
     """The value of constraint ``which`` (see :func:`_violation`) at th, <= 0 when met."""
     p = th[1]
