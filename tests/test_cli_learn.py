@@ -112,3 +112,42 @@ def test_console_script_runs(tmp_path):
                           str(tmp_path / "g.toml")], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["duration_s"] == 20.0
+
+
+@pytest.mark.parametrize("argv, preset", [
+    (["--px4-ready"], "px4-ready"),
+    (["--px4-ready", "--hyperparameters", "default"], "default"),
+    ([], "default"),
+])
+def test_px4_ready_learns_with_its_own_preset_unless_told(tmp_path, capsys, argv, preset):
+    out = tmp_path / "g.toml"
+    assert main(["learn", "--mission", "waypoint", "--vehicle", "sih-quadx", "--duration", "10",
+                 *argv, "--out", str(out), "--no-plots", "--json"]) == 0
+    capsys.readouterr()
+    assert load_gains(out).provenance["hyperparameters"]["name"] == preset
+
+
+@pytest.mark.slow
+def test_px4_ready_preset_predicts_a_better_px4_flight_than_the_default():
+    """The preset's reason to exist (rcac_companion/presets/px4-ready.toml): learned in PX4's
+    feasible set, its helix gains fly validate's prediction of real PX4 with less horizontal
+    error than the default preset's (seed 0: 0.49x against 0.57x the baseline on sih-quadx)."""
+    from rcac_companion.learning.hyperparameters import load_hyperparameters
+    from rcac_companion.learning.learn import learn_gains
+    from rcac_companion.missions import load_mission
+    from rcac_companion.transfer.px4_mapping import environment_named, learning_setup
+    from rcac_companion.tuning.search import predicted_px4
+    from sim.vehicles import get_vehicle
+
+    vehicle = get_vehicle("sih-quadx")
+    ratio = {}
+    for name in ("default", "px4-ready"):
+        hp, plant, feasible = learning_setup(load_hyperparameters(name), vehicle, "vehicle",
+                                             "px4-gps", True)
+        _, gains = learn_gains(load_mission("helix"), hp, vehicle, plant=plant,
+                               feasible=feasible)
+        pred = predicted_px4(gains.values, vehicle, environment_named("px4-gps"), "helix")
+        assert pred["clamped"] == [] and pred["margin"] == []
+        ratio[name] = pred["ratio"]
+    assert ratio["px4-ready"] < 0.9 * ratio["default"], ratio
+    assert ratio["px4-ready"] < 0.55, ratio

@@ -30,9 +30,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        help="waypoint, helix (default) or the path of a mission .toml file")
     learn.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                        help="run length [s] (default: the mission's duration_s, 100 s)")
-    learn.add_argument("--hyperparameters", default="default", metavar="NAME|PATH",
-                       help="preset (default, paper, paper-literal, paper-reproduction) or a "
-                       ".toml file")
+    learn.add_argument("--hyperparameters", default=None, metavar="NAME|PATH",
+                       help="preset (default, paper, paper-literal, paper-reproduction, "
+                       "px4-ready) or a .toml file (default: default; px4-ready with "
+                       "--px4-ready, tuned for the flight PX4 will fly: docs/learning.md)")
     learn.add_argument("--vehicle", default=None, metavar="NAME|PATH",
                        help="vehicle profile: paper, x500, sih-quadx or a vehicle .toml file; "
                        "given, the run learns on it: its actuators (motor lag, thrust curve, "
@@ -99,7 +100,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     from sim.vehicles import get_vehicle
 
     mission = load_mission(args.mission)
-    hp = load_hyperparameters(args.hyperparameters)
+    hp = load_hyperparameters(args.hyperparameters
+                              or ("px4-ready" if args.px4_ready else "default"))
     try:
         vehicle = get_vehicle(args.vehicle or "paper")
     except ValueError as exc:

@@ -58,7 +58,7 @@ __all__ = ["HyperparameterError", "Hyperparameters", "LoopHyperparameters", "PRE
 from rcac_companion.learning.rcac import realize_filter
 from rcac_companion.learning.setup import MINIMIZERS, PERFORMANCES, LearningSetup
 
-PRESETS = ("default", "paper", "paper-literal", "paper-reproduction")
+PRESETS = ("default", "paper", "paper-literal", "paper-reproduction", "px4-ready")
 P0_READINGS = ("r_theta", "covariance")
 WEIGHT_RANGE = (1e-12, 1e12)
 """Sane bounds of R_z, R_theta and p0 (module docstring)."""
