@@ -20,6 +20,9 @@ Two searches per vehicle and mission:
   PX4's ranges, stability the only requirement (an unstable seed scores as a failure): the
   best PX4's cascade can fly here, whatever the law.
 
+After each ``px4`` search, its best set is flown with MPC_XY_P raised past PX4's maximum of 2
+(2.5, 3, 4; ``beyond``): what PX4's range costs.
+
 z, yaw and every other parameter stay at PX4's defaults (the score is horizontal). The
 search is scipy's differential evolution (seeded, deterministic; a penalty outside the set)
 polished by Nelder-Mead, in log coordinates for the gains spanning decades.
@@ -76,6 +79,7 @@ FREE_D = (
     ("MPC_XY_VEL_D_ACC", 0.1, 2.0, False),
     ("MC_ROLLRATE_D", 1e-5, 0.01, True),
 )
+BEYOND_XY_P = (2.5, 3.0, 4.0)
 PITCH_OF = {"MC_ROLL_P": "MC_PITCH_P", "MC_ROLLRATE_P": "MC_PITCHRATE_P",
             "MC_ROLLRATE_I": "MC_PITCHRATE_I", "MC_ROLLRATE_D": "MC_PITCHRATE_D"}
 
@@ -158,10 +162,16 @@ def run_study(vehicle: str, mission: str, search: str, maxiter: int, popsize: in
     best = nm.x if nm.fun <= de.fun else de.x
     ratio = float(min(nm.fun, de.fun))
     v = study.values(best)
+    beyond = {}
+    if search == "px4":  # outside PX4's range: scored as the search scores, no range check
+        for xy_p in BEYOND_XY_P:
+            m = study.rms(v | {"MPC_XY_P": xy_p})
+            beyond[xy_p] = None if m is None else m / study.baseline_m
     return {"vehicle": vehicle, "mission": mission, "search": search,
             "baseline_m": study.baseline_m, "best_m": ratio * study.baseline_m,
             "ratio": ratio, "values": {name: round(v[name], 5) for name, *_ in study.free},
-            "flights": study.evaluations, "seconds": time.perf_counter() - t0}
+            "beyond": beyond, "flights": study.evaluations,
+            "seconds": time.perf_counter() - t0}
 
 
 def main() -> int:
@@ -187,6 +197,10 @@ def main() -> int:
                           f"baseline {r['baseline_m']:.3f} m = {r['ratio']:.3f}x  "
                           f"({r['flights']} flights, {r['seconds']:.0f} s)\n    {vals}",
                           flush=True)
+                    if r["beyond"]:
+                        print("    beyond PX4's range: " + ", ".join(
+                            f"MPC_XY_P {k:g} -> " + ("unstable" if x is None else f"{x:.3f}x")
+                            for k, x in r["beyond"].items()), flush=True)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
