@@ -28,6 +28,7 @@ of any learned gain from the same run at rtol 1e-11 and from scipy's DOP853 at r
 (``simulate_reference``), the steps and the warm wall time (median of N).
 
     python benchmarks/bench_learning.py --tolerance [--rtols 1e-8,1e-7,1e-6] [--repeat N]
+        [--hyperparameters H] [--modes vehicle,px4-ready]
 """
 
 from __future__ import annotations
@@ -201,13 +202,22 @@ def _largest_rel(gains: np.ndarray, ref: np.ndarray) -> float:
     return float(np.max(np.abs(gains - ref) / np.maximum(np.abs(ref), 1e-6)))
 
 
-def tolerance_table(repeat: int, rtols: list[float], preset: str, as_json: bool) -> int:
+def tolerance_table(repeat: int, rtols: list[float], preset: str, as_json: bool,
+                    modes: tuple[str, ...] = ("vehicle", "px4-ready")) -> int:
     """The accuracy against the tolerance (module docstring)."""
     rows = []
     for vehicle, mission, mode, loop in _vehicle_loops(preset):
+        if mode not in modes:
+            continue
+        from rcac_companion.errors import DivergedError
+
         tight = simulate(loop, 100.0, rtol=1e-11, atol=1e-13, chunks=1)
-        dop = gains_of_state(loop, simulate_reference(loop, 100.0, rtol=1e-10,
-                                                      atol=1e-12).y[:, -1])
+        try:
+            dop = gains_of_state(loop, simulate_reference(loop, 100.0, rtol=1e-10,
+                                                          atol=1e-12).y[:, -1])
+        except DivergedError as exc:  # DOP853 stopped (its evaluation budget): no reference
+            print(f"{vehicle} {mission} {mode}: DOP853 {exc}", file=sys.stderr)
+            dop = np.full((6, 3), np.nan)
         row = {"vehicle": vehicle, "mission": mission, "mode": mode,
                "tight_vs_dop853": _largest_rel(tight.gains, dop), "rtols": {}}
         for rtol in rtols:
@@ -249,13 +259,15 @@ def main(argv: list[str] | None = None) -> int:
                         "instead (module docstring)")
     parser.add_argument("--rtols", default="1e-8,1e-7,3e-7,1e-6,3e-6,1e-5",
                         help="with --tolerance: the rtols to measure (comma-separated)")
+    parser.add_argument("--modes", default="vehicle,px4-ready",
+                        help="with --tolerance: which runs (comma-separated)")
     parser.add_argument("--hyperparameters", default="default")
     args = parser.parse_args(argv)
     if args.px4:
         return px4_table(args.repeat, args.hyperparameters, args.json)
     if args.tolerance:
         return tolerance_table(args.repeat, [float(v) for v in args.rtols.split(",")],
-                               args.hyperparameters, args.json)
+                               args.hyperparameters, args.json, tuple(args.modes.split(",")))
     results: dict = {"machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
 
     with tempfile.TemporaryDirectory() as cache:
