@@ -112,6 +112,7 @@ def label(integrator: str, kw: dict) -> str:
 
 def px4_table(repeat: int, preset: str, as_json: bool) -> int:
     """The issue-19 table (module docstring)."""
+    from rcac_companion.errors import RcacError
     from rcac_companion.learning.vehicle_plant import (
         LearningPlant,
         delays_of,
@@ -144,7 +145,12 @@ def px4_table(repeat: int, preset: str, as_json: bool) -> int:
                                  "error": run.message})
                     continue
                 wall = timed(go, repeat)
-                pred = predicted_px4(run.gains, vehicle, env, mission_name, seeds=3)
+                try:
+                    pred = predicted_px4(run.gains, vehicle, env, mission_name, seeds=3)
+                except RcacError as exc:  # gains the mapping cannot take (e.g. k_p2 < 0)
+                    rows.append({"vehicle": vehicle.name, "mission": mission_name, "mode": mode,
+                                 "error": f"{exc} (warm run {1e3 * wall:.0f} ms)"})
+                    continue
                 rows.append({"vehicle": vehicle.name, "mission": mission_name, "mode": mode,
                              "changed": len(pred["clamped"]) + len(pred["margin"]),
                              "clamped": pred["clamped"], "margin": pred["margin"],
