@@ -780,8 +780,9 @@ lags, and with ``--px4-ready`` the projection). Measured (benchmarks/bench_learn
 ``--tolerance``; x500 and sih-quadx, helix and waypoint, vehicle and px4-ready, 100 s): every
 learned gain within 5.3e-4 relative of the same run at rtol 1e-11 and of scipy's DOP853 at
 rtol 1e-10 (the references agree within 1.6e-4 of each other; at rtol 1e-8 the runs are
-within 5.5e-5), against up to 2.2e-3 at rtol 3e-6 and 1.1e-2 at 1e-5; the vehicle model
-itself is uncertain at the percent level. It takes 1.5-2.5x fewer steps than 1e-8."""
+within 5.5e-5), against up to 2.2e-3 at rtol 3e-6 and 1.1e-2 at 1e-5; with the px4-ready
+preset (what ``learn --px4-ready`` uses) the four px4-ready runs within 7.2e-5. The vehicle
+model itself is uncertain at the percent level. It takes 1.3-2.4x fewer steps than 1e-8."""
 
 VEHICLE_TOLERANCE_BOUND = 1e-3
 """The largest relative difference of any learned gain at :data:`VEHICLE_TOLERANCE` from a
