@@ -17,7 +17,8 @@ and sih-quadx, helix and waypoint, learned on the paper's ideal model, on the ve
 the mapping clamps, reverses or lowers for the margin as ``fly`` and ``validate`` apply it,
 ``validate --vehicle V --environment px4-gps``'s horizontal RMS of learned and baseline
 (seeds 0-2; scored on the estimate as a real flight's log is, and on the truth as
-``validate`` prints it), and the learning run's warm wall time (median of N).
+``validate`` prints it), and the learning run's warm wall time (median of N). The presets are
+``learn``'s: default, and px4-ready for the PX4-ready rows (``--hyperparameters H``: H for all).
 
     python benchmarks/bench_learning.py --px4 [--repeat N] [--hyperparameters H] [--json]
 
@@ -110,8 +111,9 @@ def label(integrator: str, kw: dict) -> str:
     return f"dopri5 rtol {kw['rtol']:.0e}"
 
 
-def px4_table(repeat: int, preset: str, as_json: bool) -> int:
-    """The issue-19 table (module docstring)."""
+def px4_table(repeat: int, preset: str | None, as_json: bool) -> int:
+    """The issue-19 table (module docstring). ``preset`` None: as ``learn`` chooses, the
+    default preset for the ideal and vehicle runs, px4-ready for the PX4-ready ones."""
     from rcac_companion.errors import RcacError
     from rcac_companion.learning.vehicle_plant import (
         LearningPlant,
@@ -130,12 +132,13 @@ def px4_table(repeat: int, preset: str, as_json: bool) -> int:
                                               "px4-gps": env})
         for mission_name in ("helix", "waypoint"):
             mission = load_mission(mission_name)
-            base = load_hyperparameters(preset)
+            base = load_hyperparameters(preset or "default")
+            ready = load_hyperparameters(preset or "px4-ready")
             plant = LearningPlant(vehicle, delays=delays_of(env, "px4-gps"), lumped=True)
             modes = (("ideal", ClosedLoop(mission, base, PAPER)),
                      ("vehicle", ClosedLoop(mission, with_vehicle_limits(base, vehicle), vehicle,
                                             plant=plant)),
-                     ("px4-ready", ClosedLoop(mission, with_vehicle_limits(base, vehicle),
+                     ("px4-ready", ClosedLoop(mission, with_vehicle_limits(ready, vehicle),
                                               vehicle, plant=plant, feasible=feasible)))
             for mode, loop in modes:
                 go = functools.partial(simulate, loop, 100.0, chunks=1)
@@ -267,13 +270,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --tolerance: the rtols to measure (comma-separated)")
     parser.add_argument("--modes", default="vehicle,px4-ready",
                         help="with --tolerance: which runs (comma-separated)")
-    parser.add_argument("--hyperparameters", default="default")
+    parser.add_argument("--hyperparameters", default=None,
+                        help="the preset of every run (default: as learn chooses it, default; "
+                        "px4-ready for --px4's PX4-ready rows)")
     args = parser.parse_args(argv)
     if args.px4:
         return px4_table(args.repeat, args.hyperparameters, args.json)
     if args.tolerance:
         return tolerance_table(args.repeat, [float(v) for v in args.rtols.split(",")],
-                               args.hyperparameters, args.json, tuple(args.modes.split(",")))
+                               args.hyperparameters or "default", args.json,
+                               tuple(args.modes.split(",")))
     results: dict = {"machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
 
     with tempfile.TemporaryDirectory() as cache:
