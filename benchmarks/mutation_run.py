@@ -671,6 +671,11 @@ MUTANTS: list[Mutant] = [
        ("        self.targetoptions = dict(options)", "        self.targetoptions = {}")),
     _m("aot-06", AO, "the closure takes every imported file, not only the project's",
        ("path.relative_to(root).parts[0] in PACKAGES:", "True:")),
+    _m("aot-07", AO, "the JIT cache's stamp leaves out the import closure (numba's own)",
+       ("            return (super().get_source_stamp(), closure_digest(self._py_file))",
+        "            return super().get_source_stamp()")),
+    _m("aot-08", AO, "the import closure follows no import (the file alone)",
+       ("        todo.extend(_IMPORTS[f] - seen)", "        pass")),
     # ------------------------------------------------------------------ ringing.py (issue 17)
     _m("ringing-01", RG, "tilt from roll alone (pitch dropped)",
        ("c = math.cos(roll_rad) * math.cos(pitch_rad)", "c = math.cos(roll_rad)")),

@@ -15,8 +15,13 @@ the module imports, and the numba that compiled it. At run time a kernel calls t
 precompiled function when that extension imports and every source it lists is unchanged;
 otherwise (not built, a source edited since, an extension that will not load) it calls
 the numba function, compiled just in time and cached as before, so an edited checkout
-never runs stale code. The precompiled kernels are the same numba code through the same
-compiler: their results are bit for bit those of the just-in-time ones (tested).
+never runs stale code. numba's own cache checks only the file of the function it compiled,
+not the files of the functions compiled into it (an edit to ``px4_ready.py`` left the
+cached ``closed_loop_rhs`` of ``learn.py`` with the old projection inlined), so the
+just-in-time functions of this project are cached with a stamp that also covers every
+project source their module imports, directly or not (:func:`closure_digest`). The
+precompiled kernels are the same numba code through the same compiler: their results are
+bit for bit those of the just-in-time ones (tested).
 
 ``RCAC_COMPANION_JIT=1`` in the environment makes every kernel use the just-in-time
 function (the mutation run; the tests of both paths).
@@ -87,11 +92,20 @@ class LazyDispatcher:
 
     @property
     def dispatcher(self):
-        """The numba dispatcher (imports numba the first time)."""
+        """The numba dispatcher (imports numba the first time); a cached one's cache is
+        stamped with its module's import closure (:func:`closure_digest`)."""
         if self._dispatcher is None:
+            from numba import config
             from numba import njit as numba_njit
 
-            self._dispatcher = numba_njit(**self.targetoptions)(self.py_func)
+            saved = getattr(config, "CACHE_LOCATOR_CLASSES", None)
+            if self.targetoptions.get("cache") and saved is not None and not saved:
+                config.CACHE_LOCATOR_CLASSES = STAMPED_LOCATORS
+            try:
+                self._dispatcher = numba_njit(**self.targetoptions)(self.py_func)
+            finally:
+                if saved is not None:
+                    config.CACHE_LOCATOR_CLASSES = saved
         return self._dispatcher
 
     @property
@@ -114,6 +128,108 @@ class LazyDispatcher:
     def __repr__(self) -> str:
         made = "made" if self._dispatcher is not None else "not made yet"
         return f"<numba function {self.__module__}.{self.__qualname__} ({made})>"
+
+
+_CLOSURES: dict[Path, str] = {}   # per process: the sources do not change under a run
+_IMPORTS: dict[Path, set[Path]] = {}
+
+
+def _imported_files(path: Path, root: Path) -> set[Path]:
+    """The project source files ``path`` imports (absolute or relative imports of modules of
+    :data:`PACKAGES` under ``root``; a ``from a.b import c`` counts ``a/b/c.py`` when that is
+    a module, else ``a/b``'s)."""
+    import ast
+
+    def resolve(dotted: str) -> Path | None:
+        if not dotted or dotted.split(".")[0] not in PACKAGES:
+            return None
+        base = root.joinpath(*dotted.split("."))
+        for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+            if candidate.is_file():
+                return candidate
+        return None
+
+    try:
+        tree = ast.parse(path.read_text(), str(path))
+    except (OSError, SyntaxError, ValueError):
+        return set()
+    rel = path.relative_to(root).with_suffix("")
+    package = list(rel.parts[:-1])  # a module's package; an __init__'s own
+    out: set[Path] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                head = package[:len(package) - (node.level - 1)] if node.level > 1 else package
+                module = ".".join([*head, *(node.module.split(".") if node.module else [])])
+            else:
+                module = node.module or ""
+            names = [module] + [f"{module}.{a.name}" for a in node.names]
+        else:
+            continue
+        for name in names:
+            found = resolve(name)
+            if found is not None:
+                out.add(found)
+    return out
+
+
+def closure_digest(py_file: str | Path, root: Path | None = None) -> str:
+    """sha256 over every project source that ``py_file`` imports, directly or through other
+    project modules, itself included: what a numba function of that file may have compiled
+    into it. '' for a file outside the project's packages (``root``: :data:`ROOT`)."""
+    root = ROOT if root is None else root
+    path = Path(py_file).resolve()
+    if not (path.is_relative_to(root) and path.relative_to(root).parts[0] in PACKAGES):
+        return ""
+    if path in _CLOSURES:
+        return _CLOSURES[path]
+    seen, todo = set(), [path]
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        if f not in _IMPORTS:
+            _IMPORTS[f] = _imported_files(f, root)
+        todo.extend(_IMPORTS[f] - seen)
+    h = hashlib.sha256()
+    for f in sorted(seen):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + _sha256(f).encode())
+    _CLOSURES[path] = h.hexdigest()
+    return _CLOSURES[path]
+
+
+def _stamped(base: type) -> type:
+    class Stamped(base):
+        """numba's locator, with the source stamp extended by the import closure's digest:
+        a cached function whose callees' files changed is stale, as when its own did."""
+
+        def get_source_stamp(self):
+            return (super().get_source_stamp(), closure_digest(self._py_file))
+
+    Stamped.__name__ = Stamped.__qualname__ = f"Stamped{base.__name__}"
+    return Stamped
+
+
+def __getattr__(name: str):
+    # the stamped locators, made on first need: numba resolves them by name
+    # (STAMPED_LOCATORS) only while making a cached dispatcher, so numba is imported by then
+    if name.startswith("Stamped") and name.endswith("Locator"):
+        from numba.core import caching
+
+        cls = _stamped(getattr(caching, name.removeprefix("Stamped")))
+        globals()[name] = cls
+        return cls
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+STAMPED_LOCATORS = ",".join(f"sim.aot.Stamped{name}" for name in (
+    "UserProvidedCacheLocator", "InTreeCacheLocator", "UserWideCacheLocator")) + \
+    ",IPythonCacheLocator,ZipCacheLocator"
+"""numba's locator list (``NUMBA_CACHE_LOCATOR_CLASSES``) for this project's cached
+functions: its first three stamped with the import closure, in numba's own order."""
 
 
 def _module_attribute(module: str, qualname: str):

@@ -238,3 +238,67 @@ def test_learn_on_precompiled_kernels_never_imports_numba(tmp_path):
                 "print('numba' in sys.modules)", RCAC_COMPANION_LOGS=str(tmp_path))
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "False"
+
+
+CALLER = '''from pkgx.callee import value
+from sim.aot import njit
+
+
+@njit(cache=True)
+def total():
+    return value() + 1
+'''
+CALLEE = '''from sim.aot import njit
+
+
+@njit(cache=True, inline="always")
+def value():
+    return {}
+'''
+RUN_CALLER = ("import sys; sys.path.insert(0, {root!r}); from sim import aot; "
+              "aot.ROOT = __import__('pathlib').Path({root!r}); aot.PACKAGES = ('pkgx',); "
+              "from pkgx.caller import total; print(total())")
+
+
+def test_a_cached_jit_function_recompiles_when_a_file_compiled_into_it_changes(tmp_path):
+    """numba's cache checks only the cached function's own file; ours also stamps the files
+    its module imports: the caller, cached with the callee inlined, must see the callee's
+    edit (with numba's own stamp it printed the old 11 again)."""
+    pkg = tmp_path / "pkgx"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "caller.py").write_text(CALLER)
+    (pkg / "callee.py").write_text(CALLEE.format(10))
+    code = RUN_CALLER.format(root=str(tmp_path))
+    first = _run(code, NUMBA_CACHE_DIR="")
+    assert first.returncode == 0, first.stderr
+    assert first.stdout.split() == ["11"]
+    assert list((pkg / "__pycache__").glob("caller.total-*.nbi")), "nothing was cached"
+    (pkg / "callee.py").write_text(CALLEE.format(20))
+    second = _run(code, NUMBA_CACHE_DIR="")
+    assert second.returncode == 0, second.stderr
+    assert second.stdout.split() == ["21"]
+
+
+def test_the_closure_digest_covers_what_a_module_imports_and_nothing_else(tmp_path,
+                                                                           monkeypatch):
+    pkg = tmp_path / "pkgx"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from . import b\nimport numpy\n")
+    (pkg / "b.py").write_text("from pkgx.c import thing\n")
+    (pkg / "c.py").write_text("thing = 1\n")
+    (pkg / "d.py").write_text("other = 1\n")
+    monkeypatch.setattr(aot, "PACKAGES", ("pkgx",))
+
+    def digest():
+        aot._CLOSURES.clear()
+        aot._IMPORTS.clear()
+        return aot.closure_digest(pkg / "a.py", tmp_path)
+
+    before = digest()
+    (pkg / "d.py").write_text("other = 2\n")      # not imported by a
+    assert digest() == before
+    (pkg / "c.py").write_text("thing = 2\n")      # imported through b
+    assert digest() != before
+    assert aot.closure_digest(Path(np.__file__), tmp_path) == ""
