@@ -388,3 +388,21 @@ def test_tune_bad_input_is_one_line(tmp_path, capsys, argv, match):
     assert code != 0 and match in err
     assert err.count("\n") == 1 and err.startswith("rcac-companion: error: ")
     assert not (tmp_path / "t" / "results.jsonl").exists()
+
+
+def test_learning_on_a_vehicle_without_px4_ready_says_what_the_mapping_changes(tmp_path,
+                                                                                capsys):
+    """`learn --vehicle x500` (its rotors, not PX4's ranges): the gains need fly --clamp, and
+    learn says which values the mapping changes (on the simulated x500 such helix gains rang
+    into the 35-deg tilt abort; validate predicts them unstable). --px4-ready's need none."""
+    out = tmp_path / "g.toml"
+    assert main(["learn", "--mission", "helix", "--vehicle", "x500", "--duration", "60",
+                 "--out", str(out), "--no-plots", "--json"]) == 0
+    captured = capsys.readouterr()
+    changed = json.loads(captured.out)["px4_mapping_changes"]
+    from rcac_companion.gains import load_gains
+    from rcac_companion.transfer.px4_mapping import mapping_changes
+
+    assert changed and changed == mapping_changes(load_gains(out).values, X500)
+    assert f"the mapping changes {len(changed)} values" in captured.err
+    assert "MPC_XY_P" in changed  # learned past PX4's maximum of 2

@@ -170,6 +170,15 @@ def cmd_learn(args: argparse.Namespace) -> int:
         summary["px4_ready"] = px4_ready_check(gains.values, vehicle, feasible, args.environment)
         for line in summary["px4_ready"]["changed"]:
             print(f"WARNING --px4-ready: the mapping still changes {line}", file=sys.stderr)
+    elif args.vehicle is not None and vehicle.rotors is not None:
+        from rcac_companion.transfer.px4_mapping import mapping_changes
+
+        summary["px4_mapping_changes"] = changed = mapping_changes(gains.values, vehicle)
+        if changed:
+            print(f"note: as PX4 parameters for {vehicle.name} these gains need fly --clamp: "
+                  f"the mapping changes {len(changed)} values ({', '.join(changed)}), so PX4 "
+                  "would not fly the learned loop (validate predicts what it flies); "
+                  "--px4-ready learns inside PX4's ranges", file=sys.stderr)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

@@ -569,6 +569,14 @@ def px4_ready_check(gains, vehicle, feasible, environment: str | None) -> dict:
             "parameters": mapped.values}
 
 
+def mapping_changes(gains, vehicle, environment=None) -> list[str]:
+    """The PX4 names whose value the mapping, as ``fly --clamp`` and ``validate`` apply it
+    (clamped into range with compensation, signs reversed, the attitude margin step in
+    ``environment``, default the target's), changes from the learned law's equivalent."""
+    mapped = with_phase_margin(gains_to_px4(gains, vehicle, clamp=True), vehicle, environment)
+    return list(dict.fromkeys([*mapped.clamped, *mapped.margin_limited]))
+
+
 def environment_named(name: str):
     """A named target environment (:data:`sim.environment.ENVIRONMENTS`); one line if unknown."""
     from sim.environment import ENVIRONMENTS
