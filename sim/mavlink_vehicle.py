@@ -330,7 +330,8 @@ class SimulatedVehicle:
         self.pacing = Pacing(config.speed_factor, config.pacing)
         self.stall = config.stall  # a test may set one while the vehicle runs
         self.stats = {"frames": 0, "overruns": 0, "setpoints_wall_s": [], "commands": [],
-                      "statustexts": [], "param_sets": 0, "handler_errors": 0}
+                      "statustexts": [], "param_sets": 0, "handler_errors": 0,
+                      "positions_sent": [], "attitude_targets": []}
 
     # ------------------------------------------------------------------ time
     @property
@@ -494,6 +495,9 @@ class SimulatedVehicle:
                 msg = self.telemetry.build(msgid)
                 if msg is not None:
                     link.send(msg)
+                    if msgid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:  # for the timing
+                        self.stats["positions_sent"].append(  # bench: (wall s, x as sent)
+                            (time.monotonic(), float(np.float32(msg.x))))
             for msg in self.params.pending(name):
                 link.send(msg)
             for msg in self.log_servers[name].pending():
@@ -599,6 +603,7 @@ class SimulatedVehicle:
         if not math.isfinite(thrust):
             return
         self.stats["setpoints_wall_s"].append(time.monotonic())
+        self.stats["attitude_targets"].append((self.stats["setpoints_wall_s"][-1], thrust))
         self.pacing.setpoint(self.time_s, self.commander.s.mode is Mode.OFFBOARD)
         self.commander.offboard_setpoint(OffboardSetpoint(None, None, None, self.time_s, q,
                                                           rates, thrust))

@@ -67,6 +67,48 @@ def test_the_law_hovers_level_at_the_hover_thrust_and_leans_towards_the_referenc
     assert tilt_deg(cmd.quaternion) == pytest.approx(30.0)
 
 
+def test_the_law_holds_its_integrals_while_tilt_or_thrust_saturate():
+    """Anti-windup: a reference 50 m north and 50 m up saturates the tilt and the thrust;
+    the integrals that would push further hold (x, z; y has no error); near the reference x
+    integrates again; saturated but leaning back, it integrates. (z's k_i made positive: START's negative one unwinds the thrust.)"""
+    gains = START.copy()
+    gains[2, 2] = 0.2
+    law = OuterLaw(gains, ControllerOptions(), X500.mass_kg, X500.gravity_m_s2, 0.6, 30.0)
+    far = np.array([50.0, 0.0, -50.0])
+    for _ in range(100):
+        cmd = law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), far, np.zeros(3), 0.0)
+    assert math.degrees(abs(cmd.pitch)) == pytest.approx(30.0) and cmd.thrust > 0.98
+    assert law.integral[0] == 0.0 and law.integral[2] == 0.0 and law.held == [100, 0, 100]
+    # not saturated: integrates as before (forward Euler of e_v)
+    near = np.array([0.1, 0.0, 0.0])
+    law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), near, np.zeros(3), 0.0)
+    assert law.integral[0] == pytest.approx(0.02 * START[0, 0] * 0.1) and law.held[0] == 100
+    # saturated, but the increment would lean back (a negative velocity error): integrates
+    law = OuterLaw(START, ControllerOptions(), X500.mass_kg, X500.gravity_m_s2, 0.6, 30.0)
+    law.integral[0] = 100.0  # a large integral leans north on its own
+    cmd = law.step(0.02, np.zeros(3), np.array([1.0, 0, 0]), (1.0, 0, 0, 0), np.zeros(3),
+                   np.zeros(3), 0.0)
+    assert math.degrees(abs(cmd.pitch)) == pytest.approx(30.0)
+    assert law.integral[0] == pytest.approx(100.0 - 0.02) and law.held == [0, 0, 0]
+    # low thrust: a reference far below, the z integral holds too
+    law = OuterLaw(gains, ControllerOptions(), X500.mass_kg, X500.gravity_m_s2, 0.6, 30.0)
+    cmd = law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), np.array([0, 0, 50.0]),
+                   np.zeros(3), 0.0)
+    assert cmd.thrust < 0.02 and law.integral[2] == 0.0 and law.held == [0, 0, 1]
+
+
+def test_hover_from_hold_is_the_tilt_and_acceleration_corrected_mean_thrust():
+    from rcac_companion.flight.inflight_learning import hover_from_hold
+
+    assert hover_from_hold([0.6, 0.7], [1.0, 1.0], 0.0, 0.0, 2.0, 9.81) == pytest.approx(0.65)
+    # tilted 10 deg: only the vertical part holds the vehicle up
+    c = math.cos(math.radians(10.0))
+    assert hover_from_hold([0.7], [c], 0.0, 0.0, 2.0, 9.81) == pytest.approx(0.7 * c)
+    # climbing faster (down velocity -0.2 -> -1.18 m/s in 2 s: 0.49 m/s^2 up): less hovers
+    assert hover_from_hold([0.63], [1.0], -0.2, -1.181, 2.0, 9.81) == pytest.approx(
+        0.63 / 1.05, rel=1e-3)
+
+
 def test_inflight_rcac_from_zero_is_ct_rcac_on_held_signals():
     """With theta0 = 0 and R_theta as given, the discretized RCAC (exact filter, the
     information by Simpson) is CT-RCAC integrated finely with the same held signals."""

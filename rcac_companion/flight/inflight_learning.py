@@ -10,11 +10,25 @@ MAVLink, and adapts their 9 gains with CT-RCAC while it flies (``fly --learn-in-
 (gravity feed-forward with the profile's mass), turned into a collective thrust T [N] and
 roll, pitch [rad] for the reference yaw by the law's ``force_to_attitude``; the attitude
 goes out as a quaternion (MAVSDK ``Offboard.set_attitude``: SET_ATTITUDE_TARGET, type mask
-7) with the normalized thrust ``T_norm = hover * T / (m g)``, ``hover`` the vehicle's
-MPC_THR_HOVER (read before take-off; the profile's hover fraction when it cannot be read):
-PX4's own position controller scales its thrust the same way. PX4 keeps its attitude and
+7) with the normalized thrust ``T_norm = hover * T / (m g)``.
+
+**The thrust scale** ``hover``: what PX4 itself flies to hover, measured in PX4's Hold after
+the take-off (``HOVER_SETTLE_S`` to settle, then ``HOVER_WINDOW_S``): the mean of PX4's
+collective thrust setpoints (ATTITUDE_TARGET.thrust, which PX4 streams by default, about
+10 Hz) times the cosine of their tilt, corrected by the window's mean vertical acceleration
+(:func:`hover_from_hold`). On real PX4 that thrust is its hover-thrust estimate
+(``hover_thrust_estimate``, MPC_USE_HTE) plus its velocity integrator; PX4 puts neither on
+MAVLink by itself, and MPC_THR_HOVER is only the estimator's start. A vehicle heavier (or
+weaker) than its profile then flies the law as the profile's: the force the law asks for is
+scaled by the true mass over the profile's, so its accelerations are the ones it computed.
+MPC_THR_HOVER (read before take-off; the profile's hover fraction when it cannot be read) is
+kept when the Hold gives too few setpoints, tilts or accelerates (said in an event). With
+MPC_THR_HOVER alone a vehicle 15 % heavier than its profile hung 0.70 m low under the
+sim-learned gains (their z integral is negative), and one 30 % heavier sagged past the
+supervisor's 1-m bound within a second of offboard. PX4 keeps its attitude and
 rate loops with whatever gains are on the vehicle. Units: SI, NED, body FRD; time is flight
-time (the vehicle's clock). The integral is forward Euler over the measured tick interval.
+time (the vehicle's clock). The integral is forward Euler over the measured tick interval,
+held while its loop saturates (anti-windup by conditional integration: :meth:`OuterLaw.step`).
 The law flies every offboard setpoint (the transfer to the start point, the hold, the
 mission); the commanded tilt is limited to the supervisor's tilt bound.
 
@@ -48,7 +62,9 @@ gains are carried into the learned gains file unchanged (PX4 flies the attitude)
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -67,6 +83,12 @@ THRUST_CLIP = (0.02, 0.98)  # the normalized thrust sent is clipped here (the su
 # aborts well inside: SupervisorLimits.thrust_min/max)
 
 RELATIVE_FLOOR = 0.2  # gain units (SI): see InFlightLearningFlight.report
+TRACE_ENV = "RCAC_COMPANION_INFLIGHT_TRACE"  # a path: the setpoint trace written there (bench)
+HOVER_SETTLE_S = 1.0  # flight s in PX4's Hold after the take-off before the hover is measured
+HOVER_WINDOW_S = 2.0  # flight s over which PX4's own collective thrust is averaged
+HOVER_MIN_SAMPLES = 5
+HOVER_MAX_TILT_DEG = 10.0
+HOVER_MAX_ACCEL_M_S2 = 1.0
 _ppi = ppi_loop.py_func
 _force_to_attitude = force_to_attitude.py_func
 
@@ -179,13 +201,19 @@ class OuterLaw:
                                                                      options.max_tilt_deg)
         self.max_tilt = math.radians(tilt)
         self.integral = np.zeros(3)
+        self.held = [0, 0, 0]  # ticks each loop's integral was held (anti-windup)
 
     def step(self, dt: float, pos, vel, q, ref_pos, ref_vel, yaw_ref: float) -> OuterCommand:
         """The command for the estimate (position NED [m], velocity [m/s], attitude q) and the
-        reference (position, velocity, yaw); the integrals advance by ``dt`` [s] after."""
+        reference (position, velocity, yaw); the integrals advance by ``dt`` [s] after, each
+        unless its loop saturates (anti-windup, conditional integration): x and y hold while
+        the commanded tilt is at its limit and their increment would lean further the same
+        way (k_i e_v of the sign of the horizontal force asked for); z holds while the
+        normalized thrust is outside ``THRUST_CLIP`` (or the force at ``max_thrust_n``) and
+        its increment would push it further out. ``held`` counts the ticks each held."""
         opts = self.options
         z, phi, u = np.empty(3), np.empty((3, 3)), np.empty(3)
-        f = np.empty(3)
+        f, ev = np.empty(3), np.empty(3)
         for i in range(3):
             kp1, kp2, ki = self.gains[i]
             e = float(ref_pos[i] - pos[i])
@@ -194,19 +222,83 @@ class OuterLaw:
             phi[i] = (e, e_v, self.integral[i])
             z[i] = -e
             u[i] = ui
+            ev[i] = e_v
             f[i] = ui * opts.outer_force_scale[i]
-            self.integral[i] += e_v * dt
         w, x, y, zq = q
         r13 = 2.0 * (x * zq + w * y)
         r23 = 2.0 * (y * zq - w * x)
         r33 = 1.0 - 2.0 * (x * x + y * y)
+        fz = f[2] - self.mass * self.g
         thrust_n, roll, pitch = _force_to_attitude(
-            f[0], f[1], f[2] - self.mass * self.g, yaw_ref, r13, r23, r33,
+            f[0], f[1], fz, yaw_ref, r13, r23, r33,
             opts.thrust_mode.value == "projected", self.max_tilt)
-        if opts.max_thrust_n is not None:
-            thrust_n = min(thrust_n, opts.max_thrust_n)
+        thrust_capped = opts.max_thrust_n is not None and thrust_n > opts.max_thrust_n
+        if thrust_capped:
+            thrust_n = opts.max_thrust_n
         thrust = self.hover * thrust_n / (self.mass * self.g)
+        # anti-windup: which way each integral's increment pushes the force (N, NED)
+        push = self.gains[:, 2] * ev
+        tilted = math.atan2(math.hypot(f[0], f[1]), -fz) > self.max_tilt
+        hold = [tilted and push[i] * f[i] > 0.0 for i in range(2)]
+        high = thrust_capped or thrust > THRUST_CLIP[1]  # up is -z: more thrust, push < 0
+        low = thrust < THRUST_CLIP[0]
+        hold.append((high and push[2] < 0.0) or (low and push[2] > 0.0))
+        for i in range(3):
+            if hold[i]:
+                self.held[i] += 1
+            else:
+                self.integral[i] += ev[i] * dt
         return OuterCommand(roll, pitch, yaw_ref, thrust, thrust_n, z, phi, u)
+
+
+def hover_from_hold(thrust, cos_tilt, vz_start_m_s: float, vz_end_m_s: float,
+                    window_s: float, gravity_m_s2: float) -> float:
+    """The normalized hover thrust from what PX4 flew in its own Hold: ``thrust`` (n,) its
+    collective thrust setpoints (ATTITUDE_TARGET.thrust), ``cos_tilt`` (n,) the cosine of
+    their tilt, the vertical velocity (NED, down positive) [m/s] at the window's start and
+    end, the window [s]. From T_norm cos(tilt) = hover (1 + a_up / g) averaged over the
+    window, with a_up = -(vz_end - vz_start) / window [m/s^2] (drag neglected)."""
+    t = np.asarray(thrust, dtype=float) * np.asarray(cos_tilt, dtype=float)
+    a_up = -(float(vz_end_m_s) - float(vz_start_m_s)) / float(window_s)
+    return float(np.mean(t)) / (1.0 + a_up / float(gravity_m_s2))
+
+
+class AttitudeTargets:
+    """PX4's ATTITUDE_TARGET as received (MAVSDK MavlinkDirect callbacks, on MAVSDK's
+    threads): (thrust, cos tilt) of each one that carries an attitude (type mask without
+    ATTITUDE_IGNORE)."""
+
+    ATTITUDE_IGNORE = 0x80
+
+    def __init__(self, direct) -> None:
+        self.direct = direct
+        self.samples: list[tuple[float, float]] = []
+        self.handle = None
+
+    def start(self) -> None:
+        self.handle = self.direct.subscribe_message("ATTITUDE_TARGET", self._on_message)
+
+    def stop(self) -> None:
+        if self.handle is not None:
+            try:
+                self.direct.unsubscribe_message(self.handle)
+            except Exception:  # noqa: BLE001 - closing must not fail
+                pass
+            self.handle = None
+
+    def _on_message(self, msg, _user) -> None:
+        try:
+            f = json.loads(msg.fields_json)
+            if int(f.get("type_mask", 0)) & self.ATTITUDE_IGNORE:
+                return
+            w, x, y, z = (float(v) for v in f["q"])
+            thrust = float(f["thrust"])
+        except (ValueError, KeyError, TypeError):
+            return
+        n = w * w + x * x + y * y + z * z
+        if not (math.isfinite(thrust) and n > 0.5):
+            return
+        self.samples.append((thrust, 1.0 - 2.0 * (x * x + y * y) / n))
 
 
 # ---------------------------------------------------------------- the adaptation
@@ -319,6 +411,7 @@ class LearningConfig:
     vehicle_name: str = ""
     hover_from: str = "MPC_THR_HOVER"
     r_theta_scale: float = 1.0
+    measure_hover: bool = True
 
 
 @dataclass
@@ -348,6 +441,65 @@ class InFlightLearningFlight(OffboardFlight):
         self._held = None
         self._primed = False
         self.learned_ticks = 0
+        self.hover_from = config.hover_from
+        self.hover_measured: dict = {}
+        # per setpoint: (the estimate's north [m] as received, the thrust sent): the timing
+        # bench matches them with what the vehicle sent and received (TRACE_ENV)
+        self.trace: list[tuple[float, float]] = []
+
+    async def _in_hold_before_offboard(self) -> None:
+        """The thrust scale from PX4's own Hold (module docstring, "The thrust scale"): after
+        ``HOVER_SETTLE_S`` in Hold, PX4's collective thrust setpoints (ATTITUDE_TARGET) over
+        ``HOVER_WINDOW_S``, tilt- and acceleration-corrected (:func:`hover_from_hold`); the law
+        keeps MPC_THR_HOVER (or the profile's) when too few arrive, the vehicle tilts or
+        accelerates, or the result is outside [0.05, 0.95], and says why."""
+        if not self.config.measure_hover:
+            return
+        try:
+            from mavsdk.plugins.mavlink_direct import MavlinkDirect
+
+            targets = AttitudeTargets(MavlinkDirect(self.ap.system._system))
+            targets.start()
+        except Exception as exc:  # noqa: BLE001 - no MavlinkDirect: the parameter's hover
+            self._hover_kept(f"ATTITUDE_TARGET not subscribed ({exc})")
+            return
+        try:
+            await self._in_hold_for(HOVER_SETTLE_S)
+            n0, vz0, t0 = len(targets.samples), float(self.tel.velocity[2]), self.now()
+            await self._in_hold_for(HOVER_WINDOW_S)
+            samples = targets.samples[n0:]
+            vz1, t1 = float(self.tel.velocity[2]), self.now()
+        finally:
+            targets.stop()
+        if len(samples) < HOVER_MIN_SAMPLES:
+            self._hover_kept(f"{len(samples)} ATTITUDE_TARGET in {t1 - t0:.1f} s of Hold")
+            return
+        thrust, cos_tilt = (np.array(c) for c in zip(*samples))
+        a_up = -(vz1 - vz0) / (t1 - t0)
+        tilt = math.degrees(math.acos(min(1.0, float(cos_tilt.min()))))
+        hover = hover_from_hold(thrust, cos_tilt, vz0, vz1, t1 - t0, self.config.gravity_m_s2)
+        self.hover_measured = {"hover": hover, "samples": len(samples), "window_s": t1 - t0,
+                               "max_tilt_deg": tilt, "a_up_m_s2": a_up,
+                               "parameter": self.config.hover}
+        if tilt > HOVER_MAX_TILT_DEG or abs(a_up) > HOVER_MAX_ACCEL_M_S2 \
+                or not 0.05 <= hover <= 0.95:
+            self._hover_kept(f"PX4's Hold was not steady (tilt up to {tilt:.1f} deg, "
+                             f"{a_up:+.2f} m/s^2 up) or its hover {hover:.3f} is implausible")
+            return
+        self.law.hover = hover
+        self.hover_from = (f"PX4's Hold: ATTITUDE_TARGET thrust, {len(samples)} over "
+                           f"{t1 - t0:.1f} s ({self.config.hover_from} {self.config.hover:.3f})")
+        self.event("info", f"hover thrust {hover:.3f} from {self.hover_from}")
+
+    def _hover_kept(self, why: str) -> None:
+        self.event("warning", f"hover thrust: {why}; the law keeps {self.config.hover:.3f} from "
+                   f"{self.config.hover_from}")
+
+    async def _in_hold_for(self, flight_s: float) -> None:
+        end = self.now() + flight_s
+        while self.now() < end:
+            self._check()
+            await self.sleep(0.05)
 
     def _send(self, pos: np.ndarray, vel: np.ndarray, yaw: float) -> None:
         from mavsdk.plugins.offboard import Attitude
@@ -376,6 +528,7 @@ class InFlightLearningFlight(OffboardFlight):
             if why:
                 raise FlightAbort(f"supervisor: {why}")
         thrust = min(max(cmd.thrust, THRUST_CLIP[0]), THRUST_CLIP[1])
+        self.trace.append((float(est_p[0]), float(thrust)))
         self.ap.offboard.set_attitude(Attitude(math.degrees(cmd.roll), math.degrees(cmd.pitch),
                                                math.degrees(cmd.yaw), float(thrust)))
         # held over the next interval; not the setpoint before offboard starts
@@ -422,8 +575,10 @@ class InFlightLearningFlight(OffboardFlight):
             "max_setpoint_gap_s": self.supervisor.max_gap_seen_s,
             "max_gain_rate_fraction": self.supervisor.max_rate_fraction,
             "loop_timing": self.supervisor.timing(),
-            "hover": self.config.hover,
-            "hover_from": self.config.hover_from,
+            "hover": self.law.hover,
+            "hover_from": self.hover_from,
+            "hover_parameter": self.config.hover,
+            "hover_measured": self.hover_measured,
             "r_theta_scale": self.config.r_theta_scale,
             "limits": self.config.limits.as_dict(),
         }
@@ -445,7 +600,8 @@ def learned_gains_provenance(flight: InFlightLearningFlight, result: str, record
         "complete": result == "completed",
         "mission": mission_name,
         "vehicle": {"name": cfg.vehicle_name, "mass_kg": cfg.mass_kg},
-        "hover_thrust": cfg.hover,
+        "hover_thrust": flight.law.hover,
+        "hover_from": flight.hover_from,
         "start_gains": cfg.start.label,
         "learned_s": flight.rcac.time_s,
         "hyperparameters": cfg.hyperparameters.as_dict(),
@@ -497,7 +653,8 @@ async def learning_flight(req, ap, observers, stop, display) -> InFlightLearning
     flight = InFlightLearningFlight(ap, req.plan, config, observers, stop, display)
     lr.flight = flight
     req.say(f"learning in flight: outer loops on the companion at {req.plan.rate_hz:g} Hz from "
-            f"{lr.start.label} (hover thrust {hover:.3f} from {hover_from}); CT-RCAC "
+            f"{lr.start.label} (hover thrust {hover:.3f} from {hover_from}, then measured in "
+            f"PX4's Hold); CT-RCAC "
             f"{'on' if lr.learn else 'off'} ({lr.hyperparameters.name}, R_theta x"
             f"{lr.r_theta_scale:g})")
     return flight
@@ -539,6 +696,9 @@ async def finish_learning(req, params, outcome, summary: dict, say) -> None:
     except (OSError, RcacError) as exc:
         summary["learned_gains"] = None
         say(f"the learned gains could not be written: {exc}")
+    trace_path = os.environ.get(TRACE_ENV)
+    if trace_path:
+        Path(trace_path).write_text(json.dumps(flight.trace))
     summary["learned_uploaded"] = {}
     if not lr.upload_learned:
         return

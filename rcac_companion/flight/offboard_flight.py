@@ -607,6 +607,7 @@ class OffboardFlight:
         await self._wait(lambda: self.tel.in_air and self.tel.mode == "HOLD"
                          and abs(self.tel.position[2] - target_z) < 0.3,
                          plan.takeoff_timeout_s, f"take-off to {altitude_name}")
+        await self._in_hold_before_offboard()
         self.phase = "transfer"
         here = self.tel.position.copy()
         self._send(here, np.zeros(3), plan.mission.yaw_rad)
@@ -614,6 +615,10 @@ class OffboardFlight:
         self.event("info", "offboard started")
         self.timing.stream_started(self.now())
         return here
+
+    async def _in_hold_before_offboard(self) -> None:
+        """In PX4's Hold after the take-off, before offboard starts: nothing here (a
+        subclass may measure what PX4 flies, as the learning flight does its hover thrust)."""
 
     def _send(self, pos: np.ndarray, vel: np.ndarray, yaw: float) -> None:
         from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
