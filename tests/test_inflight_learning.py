@@ -70,7 +70,8 @@ def test_the_law_hovers_level_at_the_hover_thrust_and_leans_towards_the_referenc
 def test_the_law_holds_its_integrals_while_tilt_or_thrust_saturate():
     """Anti-windup: a reference 50 m north and 50 m up saturates the tilt and the thrust;
     the integrals that would push further hold (x, z; y has no error); near the reference x
-    integrates again; saturated but leaning back, it integrates. (z's k_i made positive: START's negative one unwinds the thrust.)"""
+    integrates again; saturated but leaning back, it integrates. (z's k_i made positive:
+    START's negative one unwinds the thrust.)"""
     gains = START.copy()
     gains[2, 2] = 0.2
     law = OuterLaw(gains, ControllerOptions(), X500.mass_kg, X500.gravity_m_s2, 0.6, 30.0)
@@ -303,8 +304,10 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=4) as v:
         code0, fixed, err0 = fly(learning_args(v, x500_gains, "--no-adapt"), tmp_path)
     assert code0 == 0, err0[-3000:]
+    rrd = tmp_path / "learning.rrd"
     with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=4) as v:
-        code, doc, err = fly(learning_args(v, x500_gains, "--upload-learned"), tmp_path)
+        code, doc, err = fly(learning_args(v, x500_gains, "--upload-learned", "--rerun",
+                                           f"save:{rrd}"), tmp_path)
         assert code == 0, err[-3000:]
         on_vehicle = {n: float(v.table[n]) for n in doc["learned_uploaded"]}
     assert doc["result"] == "completed" and fixed["result"] == "completed"
@@ -322,6 +325,20 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     t, g = read_outer_gains(Path(doc["recording"]))
     assert len(t) >= 0.9 * 40 * 50 and np.allclose(g[-1], np.ravel(learn["final_outer"]))
     assert np.allclose(g[0], np.ravel(learn["start_outer"]), rtol=1e-3)
+    # ... and in the live Rerun view: every gains row the recording has, the same values
+    from rerun.chunk import RrdReader
+
+    from rcac_companion.records.rerun_entities import GAINS
+
+    assert doc["rerun"]["gains_sent"] == len(t) and doc["rerun"]["gains_dropped"] == 0
+    assert all(doc["rerun"]["rows"][e] == len(t) for e in GAINS)
+    z_ki = [row["Scalars:scalars"][0] for c in RrdReader(str(rrd)).stream()
+            if c.entity_path == f"/{GAINS[8]}" for row in c.to_record_batch().to_pylist()]
+    assert len(z_ki) == len(t) and z_ki[-1] == pytest.approx(g[-1, 8])
+    # the thrust scale from PX4's own Hold, within 2 % of the x500's m g / T_max
+    assert learn["hover_from"].startswith("PX4's Hold") and learn["hover_parameter"] == \
+        pytest.approx(0.6)
+    assert learn["hover"] == pytest.approx(X500.hover_thrust_fraction, rel=0.02)
     # the gains file beside the recording, with provenance
     path = Path(doc["learned_gains"])
     assert path.parent == Path(doc["recording"]).parent and path.name.endswith(

@@ -21,6 +21,7 @@ from rcac_companion.records.rerun_entities import (
     ERRORS,
     EVENTS,
     FLOWN_PATH,
+    GAINS,
     SETPOINT,
     VEHICLE,
     quaternion_wxyz_to_rerun_xyzw,
@@ -181,6 +182,39 @@ def test_live_view_saves_a_recording_that_rerun_verifies(tmp_path):
     assert len(reader.blueprints()) == 1  # the default layout travels with the file
     static = {c.entity_path for c in reader.stream() if c.is_static}
     assert {"/world", "/world/reference_path", "/world/vehicle"} <= static
+
+
+def test_a_learning_flights_view_carries_the_outer_gains_over_time(tmp_path):
+    """``gains()``: the 9 outer gains, each its own scalar series under /gains, at the flight
+    times given, counted; the layout has the gains' view; a bad row is counted, not raised."""
+    _rerun()
+    path = tmp_path / "learning.rrd"
+    t, position, quaternion, setpoint = _flight(200, rate_hz=50.0)
+    g = 1.0 + 0.01 * np.outer(np.arange(200), np.arange(1, 10))
+    view = LiveView.open(f"save:{path}", name="learning", gains=True)
+    for i in range(200):
+        view.sample(t[i], position[i], quaternion[i], setpoint[i], position[i] - setpoint[i],
+                    0.0)
+        view.gains(t[i], g[i])
+    view.gains(4.0, [1.0, 2.0])  # not 9 values
+    report = view.close(timeout_s=10.0)
+    assert report["gains_sent"] == 200 and report["gains_dropped"] == 1
+    assert report["errors"] == ["ValueError: gains: 2 values, not 9"]
+    rows = _rows(path)
+    assert all(rows[entity] == 200 for entity in GAINS) and len(GAINS) == 9
+    assert GAINS[0] == "gains/x/k_p1" and GAINS[8] == "gains/z/k_i"
+    times, values = _column(path, GAINS[5], "Scalars:scalars")
+    np.testing.assert_allclose(times, t, atol=1e-9)
+    np.testing.assert_array_equal(np.array(values)[:, 0], g[:, 5])
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    views = [row for c in reader.stream(store=reader.blueprints()[0])
+             for row in c.to_record_batch().to_pylist()
+             if row.get("ViewBlueprint:display_name")]
+    assert {"name": ["outer gains (SI)"], "origin": ["/gains"]} in [
+        {"name": v["ViewBlueprint:display_name"], "origin": v.get("ViewBlueprint:space_origin")}
+        for v in views]
 
 
 def test_two_views_at_once_keep_their_own_streams(tmp_path):

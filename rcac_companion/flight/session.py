@@ -396,7 +396,7 @@ async def _fly(req: FlyRequest, ap: Autopilot, stop, flight_ref, backup, flown, 
         recorder = _open_recorder(req, summary, backup, flown)
         observers.append(recorder)
     if req.rerun:
-        live = _LiveAdapter(req.rerun, req.plan)
+        live = _LiveAdapter(req.rerun, req.plan, gains=req.learning is not None)
         observers.append(live)
     display = FlightDisplay(enabled=req.say is not None)
     if req.learning is not None:
@@ -450,10 +450,10 @@ class _LiveAdapter:
     """The Rerun live view as a flight observer: opened once the mission origin is known (so
     that it can draw the reference path in place), fed every scored sample and every event."""
 
-    def __init__(self, spec: str, plan: FlightPlan) -> None:
+    def __init__(self, spec: str, plan: FlightPlan, gains: bool = False) -> None:
         from rcac_companion.records.rerun_sinks import import_rerun
 
-        self.spec, self.plan, self.view = spec, plan, None
+        self.spec, self.plan, self.view, self.gains = spec, plan, None, gains
         import_rerun()  # half a second: now, not while the vehicle waits for the flight
 
     def origin(self, origin_ned_m) -> None:
@@ -464,11 +464,15 @@ class _LiveAdapter:
         ts = np.linspace(0.0, self.plan.duration_s, int(self.plan.duration_s * 10) + 1)
         path = np.array([self.plan.reference(t)[0] for t in ts]) + origin_ned_m
         self.view = LiveView.open(self.spec, name=f"fly {self.plan.mission.name}",
-                                  reference_path_ned_m=path)
+                                  reference_path_ned_m=path, gains=self.gains)
 
     def sample(self, *args) -> None:
         if self.view is not None:
             self.view.sample(*args)
+
+    def outer_gains(self, t_s: float, values) -> None:  # a learning flight's 9 outer gains
+        if self.view is not None:
+            self.view.gains(t_s, values)
 
     def event(self, t_s: float, level: str, text: str) -> None:
         if self.view is not None:

@@ -33,6 +33,7 @@ import numpy as np
 from rcac_companion.errors import RcacError
 from rcac_companion.records.rerun_entities import (
     EVENTS,
+    GAINS,
     TIMELINE,
     default_blueprint,
     log_static,
@@ -49,6 +50,7 @@ from rcac_companion.records.rerun_sinks import (
 
 APPLICATION_ID = "rcac_companion"
 _SAMPLE_WIDTH = 15  # t, position 3, quaternion 4, setpoint 3, error 3, yaw error
+_GAINS_TAG = "gains"  # a queued gains item: (tag, t, 9 gains)
 _PROBE_INTERVAL_S = 1.0
 _MAX_ERRORS = 10
 
@@ -81,10 +83,15 @@ class LiveView:
 
     def __init__(self, sink: RerunSink, *, name: str,
                  reference_path_ned_m: np.ndarray | None = None, queue_size: int = 4096,
-                 batch_period_s: float = 0.05, batch_max: int = 1024) -> None:
+                 batch_period_s: float = 0.05, batch_max: int = 1024,
+                 gains: bool = False) -> None:
         """Use :meth:`open`. ``queue_size`` [samples] bounds what waits for the worker;
-        ``batch_period_s`` [s] is how long the worker gathers samples before sending."""
+        ``batch_period_s`` [s] is how long the worker gathers samples before sending;
+        ``gains``: the layout has the outer gains' view (a learning flight)."""
         self._rr = import_rerun()
+        self._gains_view = bool(gains)
+        self._gains = 0
+        self._gains_sent = 0
         self.sink = sink
         self.name = str(name)
         self.target = sink.target
@@ -164,6 +171,25 @@ class LiveView:
         except queue.Full:
             pass
 
+    def gains(self, t_s: float, values) -> None:
+        """Queue the 9 outer gains (SI; x, y, z rows of k_p1, k_p2, k_i) at flight time
+        ``t_s`` [s] (:data:`GAINS`); never blocks or raises."""
+        self._gains += 1
+        if self._closed:
+            return
+        try:
+            item = (_GAINS_TAG, float(t_s), *(float(v) for v in values))
+        except (TypeError, ValueError) as exc:
+            self._note(exc)
+            return
+        if len(item) != 2 + len(GAINS):
+            self._note(ValueError(f"gains: {len(item) - 2} values, not {len(GAINS)}"))
+            return
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            pass
+
     def event(self, t_s: float, text: str) -> None:
         """Queue a text log entry at flight time ``t_s`` [s]; never blocks or raises."""
         self._events += 1
@@ -178,8 +204,9 @@ class LiveView:
         """Stop the view within about ``timeout_s`` [s] and report.
 
         Returns ``{"sink", "target", "sent", "dropped", "events_sent", "events_dropped",
-        "rows", "errors"}``: samples handed to Rerun, samples not (queue full, no viewer,
-        not sent in time), the same for events, rows per entity, and what went wrong.
+        "gains_sent", "gains_dropped", "rows", "errors"}``: samples handed to Rerun, samples
+        not (queue full, no viewer, not sent in time), the same for events and gains, rows
+        per entity, and what went wrong.
         ``sent + dropped`` is the number of ``sample()`` calls.
         """
         if self._report is not None:
@@ -206,6 +233,7 @@ class LiveView:
                 "sent": self._sent, "dropped": dropped,
                 "events_sent": self._events_sent,
                 "events_dropped": self._events - self._events_sent,
+                "gains_sent": self._gains_sent, "gains_dropped": self._gains - self._gains_sent,
                 "rows": dict(self._rows), "errors": self._error_list(),
             }
         while True:  # what is left is dropped (already counted)
@@ -226,7 +254,8 @@ class LiveView:
             rec = rr.RecordingStream(APPLICATION_ID)
             rec.send_recording_name(self.name)
             log_static(rec, rr, self._reference)  # buffered until the sink is attached
-            blueprint = default_blueprint(importlib.import_module("rerun.blueprint"))
+            blueprint = default_blueprint(importlib.import_module("rerun.blueprint"),
+                                          gains=self._gains_view)
             if self.sink.kind is SinkKind.SPAWN:
                 spawn_viewer(rr, rec, self.sink)
             ready, self.target = start_sink(rec, rr, self.sink, blueprint, probe=True)
@@ -282,8 +311,21 @@ class LiveView:
     def _send(self, rec, rr, items: list, previous):
         samples = [item for item in items if len(item) == _SAMPLE_WIDTH]
         events = [item for item in items if len(item) == 2]
+        gains = [item[1:] for item in items if item and item[0] is _GAINS_TAG]
         sent = 0
         rows: dict[str, int] = {}
+        gains_sent = 0
+        if gains:
+            try:
+                data = np.array(gains, dtype=float)
+                index = [rr.TimeColumn(TIMELINE, duration=data[:, 0])]
+                for k, entity in enumerate(GAINS):
+                    rec.send_columns(entity, indexes=index,
+                                     columns=rr.Scalars.columns(scalars=data[:, 1 + k]))
+                    rows[entity] = len(data)
+                gains_sent = len(data)
+            except Exception as exc:
+                self._note(exc)
         if samples:
             try:
                 data = _as_array(samples)
@@ -307,6 +349,7 @@ class LiveView:
             if not self._abandoned:
                 self._sent += sent
                 self._events_sent += events_sent
+                self._gains_sent += gains_sent
                 for entity, count in rows.items():
                     self._rows[entity] = self._rows.get(entity, 0) + count
         return previous

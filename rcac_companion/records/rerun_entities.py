@@ -36,6 +36,8 @@ VEHICLE = "world/vehicle"
 SETPOINT = "world/setpoint"
 ERRORS = {"x": "errors/x", "y": "errors/y", "z": "errors/z", "yaw": "errors/yaw"}
 EVENTS = "events"
+GAINS = tuple(f"gains/{loop}/{g}" for loop in "xyz" for g in ("k_p1", "k_p2", "k_i"))
+"""The 9 outer gains of a learning flight (``fly --learn-in-flight``), SI, x/y/z rows."""
 
 
 def quaternion_wxyz_to_rerun_xyzw(quaternion_wxyz: np.ndarray) -> np.ndarray:
@@ -44,8 +46,9 @@ def quaternion_wxyz_to_rerun_xyzw(quaternion_wxyz: np.ndarray) -> np.ndarray:
     return q[..., [1, 2, 3, 0]]
 
 
-def default_blueprint(rrb):
-    """The layout: the NED world on the left; position errors, yaw error, events right."""
+def default_blueprint(rrb, gains: bool = False):
+    """The layout: the NED world on the left; position errors, yaw error, events right; with
+    ``gains`` the outer gains over time too (a learning flight)."""
     trail = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
         TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
         end=rrb.TimeRangeBoundary.cursor_relative())])
@@ -58,8 +61,10 @@ def default_blueprint(rrb):
                                    contents=[f"/{ERRORS[a]}" for a in "xyz"]),
                 rrb.TimeSeriesView(origin="/errors", name="yaw error [rad]",
                                    contents=[f"/{ERRORS['yaw']}"]),
+                *([rrb.TimeSeriesView(origin="/gains", name="outer gains (SI)")]
+                  if gains else []),
                 rrb.TextLogView(origin=f"/{EVENTS}", name="events"),
-                row_shares=[3, 2, 1]),
+                row_shares=[3, 2, 2, 1] if gains else [3, 2, 1]),
             column_shares=[3, 2]),
         collapse_panels=True)
 
