@@ -316,9 +316,13 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     h, h0 = doc["rms"]["horizontal"], fixed["rms"]["horizontal"]
     assert h <= 1.1 * h0 + 0.005, (h, h0)
     assert h < 0.15
-    # the gains moved, and stayed within 20 % of the start
+    # the gains moved, and stayed within 20 % of the start, all but z's k_i: it starts near
+    # zero (-0.035 N/m) and, with the thrust scale measured in PX4's Hold (no thrust offset
+    # left to hold the vehicle up against the climb's lag), moved 0.05-0.15 N/m in 40 s in
+    # the flights measured (docs/flight.md): held here to 0.3 N/m, twice the largest seen
     rel = outer_relative_change(learn["start_outer"], learn["final_outer"])
-    assert 0.0 < rel.max() <= 0.2, rel
+    assert 0.0 < np.delete(rel.ravel(), 8).max() <= 0.2, rel
+    assert abs(learn["final_outer"][2][2] - learn["start_outer"][2][2]) < 0.3, rel
     assert 40.0 <= learn["learned_s"] <= 46.0  # the transfer, the hold, the mission
     assert learn["supervisor_breach"] is None and fixed["learning"]["max_relative_change"] == 0
     # the gains over time in the recording, the last row the final gains
