@@ -110,6 +110,25 @@ def test_hover_from_hold_is_the_tilt_and_acceleration_corrected_mean_thrust():
         0.63 / 1.05, rel=1e-3)
 
 
+def test_attitude_targets_keep_thrust_and_tilt_of_those_with_an_attitude():
+    """ATTITUDE_TARGET as MavlinkDirect hands it over (fields as JSON): kept with an attitude,
+    not with ATTITUDE_IGNORE (0x80), a non-unit or missing quaternion, or bad JSON."""
+    from types import SimpleNamespace
+
+    from rcac_companion.flight.inflight_learning import AttitudeTargets
+
+    half = math.radians(10.0) / 2  # rolled 10 deg
+    fields = [{"type_mask": 0, "q": [math.cos(half), math.sin(half), 0, 0], "thrust": 0.6},
+              {"type_mask": 128, "q": [1, 0, 0, 0], "thrust": 0.7},
+              {"type_mask": 0, "q": [0, 0, 0, 0], "thrust": 0.7}, {"type_mask": 0}]
+    targets = AttitudeTargets(None)
+    for f in fields:
+        targets._on_message(SimpleNamespace(fields_json=json.dumps(f)), None)
+    targets._on_message(SimpleNamespace(fields_json="{"), None)
+    assert len(targets.samples) == 1
+    assert targets.samples[0] == pytest.approx((0.6, math.cos(math.radians(10.0))))
+
+
 def test_inflight_rcac_from_zero_is_ct_rcac_on_held_signals():
     """With theta0 = 0 and R_theta as given, the discretized RCAC (exact filter, the
     information by Simpson) is CT-RCAC integrated finely with the same held signals."""
