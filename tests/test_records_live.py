@@ -199,6 +199,7 @@ def test_a_learning_flights_view_carries_the_outer_gains_over_time(tmp_path):
     view.gains(4.0, [1.0, 2.0])  # not 9 values
     report = view.close(timeout_s=10.0)
     assert report["gains_sent"] == 200 and report["gains_dropped"] == 1
+    assert all(report["rows"][e] == 200 for e in [*GAINS, *SAMPLE_ENTITIES])
     assert report["errors"] == ["ValueError: gains: 2 values, not 9"]
     rows = _rows(path)
     assert all(rows[entity] == 200 for entity in GAINS) and len(GAINS) == 9

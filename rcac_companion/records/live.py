@@ -315,6 +315,7 @@ class LiveView:
         sent = 0
         rows: dict[str, int] = {}
         gains_sent = 0
+        gains_rows: dict[str, int] = {}
         if gains:
             try:
                 data = np.array(gains, dtype=float)
@@ -322,7 +323,7 @@ class LiveView:
                 for k, entity in enumerate(GAINS):
                     rec.send_columns(entity, indexes=index,
                                      columns=rr.Scalars.columns(scalars=data[:, 1 + k]))
-                    rows[entity] = len(data)
+                    gains_rows[entity] = len(data)
                 gains_sent = len(data)
             except Exception as exc:
                 self._note(exc)
@@ -345,6 +346,7 @@ class LiveView:
                 rows[EVENTS] = events_sent
             except Exception as exc:
                 self._note(exc)
+        rows.update(gains_rows)
         with self._lock:
             if not self._abandoned:
                 self._sent += sent
