@@ -8,7 +8,9 @@ Runs ``rcac-companion learn --vehicle x500 --plant ideal`` (the sim-learned heli
 ``rcac-companion sim-vehicle`` and ``rcac-companion fly --connect`` as two processes per
 flight, as a user would. Every flight flies the helix for ``--duration`` s with the companion's
 outer law (``--learn-in-flight``), from the sim-learned gains, with (``learn``) or without
-(``fixed``, ``--no-adapt``) CT-RCAC, the same seed for every flight. The ``fly`` side always
+(``fixed``, ``--no-adapt``) CT-RCAC, the same seed for every flight; PX4's attitude loops fly
+the sim-learned inner gains mapped and uploaded (``--gains FILE --clamp``) or, with
+``--inner px4``, PX4's defaults (``--params baseline --start-gains FILE``). The ``fly`` side always
 believes the vehicle is the x500 profile (``--vehicle x500``); the simulated vehicle is the
 x500, or the x500 changed by a ``--vehicles`` spec (comma-separated ``key=factor``, specs
 separated by ``;``): ``mass`` (mass x factor; MPC_THR_HOVER stays the x500's, as a user who
@@ -132,7 +134,8 @@ def end_to_end(stats: dict, trace: list, speed: float) -> dict:
 
 
 def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, duration: float,
-           rate: float, adapt: bool, tag: str, extra: tuple = ()) -> dict:
+           rate: float, adapt: bool, tag: str, extra: tuple = (), inner: str = "learned"
+           ) -> dict:
     n = free_instance(first=30, last=39)
     stats = tmp / f"vehicle-{tag}.json"
     trace = tmp / f"trace-{tag}.json"
@@ -145,7 +148,9 @@ def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, durati
         assert line, "the simulated vehicle did not start"
     record = tmp / f"{tag}.mcap"
     t0 = time.monotonic()
-    fly = subprocess.run([*CLI, "fly", "helix", "--gains", str(gains), "--clamp", "--vehicle",
+    upload = ["--gains", str(gains), "--clamp"] if inner == "learned" else [
+        "--params", "baseline", "--start-gains", str(gains)]
+    fly = subprocess.run([*CLI, "fly", "helix", *upload, "--vehicle",
                           "x500", "--connect", f"udpin://127.0.0.1:{14540 + n}",
                           "--speed-factor", str(speed), "--duration", str(duration), "--rate",
                           str(rate), "--learn-in-flight", "--learn-watchdog", "0.5",
@@ -207,6 +212,10 @@ def main() -> None:
     ap.add_argument("--plant", choices=("ideal", "vehicle"), default="ideal",
                     help="learn's plant for the start gains (default ideal: the paper's model, "
                          "as the tests' gains; `vehicle`: learn --vehicle's default now)")
+    ap.add_argument("--inner", choices=("learned", "px4"), default="learned",
+                    help="PX4's attitude loops: the sim-learned ones mapped and uploaded "
+                         "(--gains FILE --clamp, default) or PX4's defaults (--params baseline "
+                         "--start-gains FILE)")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--r-theta-scale", type=float, default=None,
                     help="--learn-r-theta-scale of the learning flights (default: fly's)")
@@ -246,13 +255,14 @@ def run(args) -> None:
             extra = () if args.r_theta_scale is None else (
                 "--learn-r-theta-scale", str(args.r_theta_scale))
             row = flight(tmp, gains, vehicle, args.seed, args.speed, args.duration, rate,
-                         adapt, tag, extra)
+                         adapt, tag, extra, args.inner)
             rows.append(row)
             time.sleep(2.0)  # the vehicle's ports released before the next one binds
             print(json.dumps(row), flush=True)
         print(json.dumps({"speed": args.speed, "duration": args.duration,
                           "vehicles": args.vehicles, "load": args.load, "seed": args.seed,
-                          "plant": args.plant, "load_average": os.getloadavg(),
+                          "plant": args.plant, "inner": args.inner,
+                          "load_average": os.getloadavg(),
                           "flights": rows}, indent=1))
 
 
