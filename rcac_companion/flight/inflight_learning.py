@@ -638,7 +638,8 @@ class InFlightLearning:
 
 async def learning_flight(req, ap, observers, stop, display) -> InFlightLearningFlight:
     """The flight of a ``FlyRequest`` with ``learning``: the hover thrust read from the vehicle
-    (MPC_THR_HOVER; the profile's hover fraction if it cannot be read)."""
+    (MPC_THR_HOVER; the profile's hover fraction if it cannot be read), the fallback of the
+    one the flight measures in PX4's Hold (module docstring, "The thrust scale")."""
     from rcac_companion.flight.parameters import ParameterError, VehicleParameters
 
     lr, vehicle = req.learning, req.vehicle
