@@ -133,6 +133,22 @@ def end_to_end(stats: dict, trace: list, speed: float) -> dict:
             "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
 
 
+def peak_error(recording: Path, until_s: float) -> float:
+    """The largest |estimate - setpoint| [m] from the first offboard setpoint to ``until_s``
+    (the transfer, the hold and the mission's settling time)."""
+    from rcac_companion.records.mcap_format import SETPOINT_COLUMNS, STATE_COLUMNS
+    from rcac_companion.records.mcap_reader import sample_columns
+    from rcac_companion.records.mcap_scan import scan_mcap
+
+    scan = scan_mcap(recording, ["/samples/state", "/samples/setpoint"])
+    st = sample_columns(scan, "/samples/state", tuple(k for k, _ in STATE_COLUMNS))
+    sp = sample_columns(scan, "/samples/setpoint", tuple(k for k, _ in SETPOINT_COLUMNS))
+    keep = (st["t_s"] >= sp["t_s"][0]) & (st["t_s"] <= until_s)
+    idx = np.clip(np.searchsorted(sp["t_s"], st["t_s"][keep], side="right") - 1, 0, None)
+    d = np.column_stack([st[k][keep] - sp[k][idx] for k in ("x_m", "y_m", "z_m")])
+    return float(np.linalg.norm(d, axis=1).max())
+
+
 def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, duration: float,
            rate: float, adapt: bool, tag: str, extra: tuple = (), inner: str = "learned"
            ) -> dict:
@@ -176,6 +192,7 @@ def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, durati
     log = read_flight_log(record)
     start, end = log.scoring_window
     last20 = error_stats(log.tracking.t, log.tracking.value, (end - 20.0, end))
+    out["before_mission_peak_m"] = peak_error(record, start)
     out["rms_last20_horizontal_m"] = last20["rms"]["horizontal"]
     out["rms_last20_z_m"] = last20["rms"]["z"]
     out["max_change_floored"] = learn["max_change_floored"]
@@ -201,7 +218,7 @@ def spin() -> None:  # a busy process for --load
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--speed", type=float, default=5.0)
+    ap.add_argument("--speed", type=float, default=2.0)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--vehicles", default="mass=1.15",
                     help="the differing vehicles: specs separated by ';' (module docstring)")

@@ -32,6 +32,18 @@ held while its loop saturates (anti-windup by conditional integration: :meth:`Ou
 The law flies every offboard setpoint (the transfer to the start point, the hold, the
 mission); the commanded tilt is limited to the supervisor's tilt bound.
 
+**The transfer** to the mission's start point is a minimum-jerk line (s = 10 x^3 - 15 x^4 +
+6 x^5 of the way at x = t / T, T = 1.875 d / ``transfer_speed_m_s``: that speed at its peak)
+flown with its velocity fed forward (e_v = k_p1 e + r' - y'), whatever the gains' options
+say for the mission. The base flight's line (1 m/s from the first tick to the last, no
+feed-forward) left the law trailing by about |r'| / k_p1 and overshooting at its end: on the
+x500 the error peaked at 0.81 m, 0.2 m under the supervisor's bound, which a loaded
+machine's delay crossed (a CI run's "tracking error 1.00 m, 0.99 s into learning"). Seeds
+1-3, speed factor 2, the largest error from offboard's start to the scored window: 0.78-0.79 m
+with that line, 0.62-0.64 m with this one (`benchmarks/bench_inflight.py`'s
+``before_mission_peak_m``). What is left is the overshoot of the sim-learned gains' lightly
+damped outer loop (about 0.35 on the ideal model), not the reference.
+
 **The adaptation** (:class:`InFlightRCAC`): CT-RCAC of :mod:`rcac_companion.learning.rcac`
 per outer loop (z = y - r, Phi = [e, e_v, int e_v], the applied u; G_f, R_z and R_theta from
 a hyperparameter preset or file, x, y, z loops), from the first setpoint after offboard
@@ -84,6 +96,7 @@ THRUST_CLIP = (0.02, 0.98)  # the normalized thrust sent is clipped here (the su
 
 RELATIVE_FLOOR = 0.2  # gain units (SI): see InFlightLearningFlight.report
 TRACE_ENV = "RCAC_COMPANION_INFLIGHT_TRACE"  # a path: the setpoint trace written there (bench)
+MIN_JERK_PEAK = 1.875  # a minimum-jerk line's peak speed over its mean
 HOVER_SETTLE_S = 1.0  # flight s in PX4's Hold after the take-off before the hover is measured
 HOVER_WINDOW_S = 2.0  # flight s over which PX4's own collective thrust is averaged
 HOVER_MIN_SAMPLES = 5
@@ -203,21 +216,24 @@ class OuterLaw:
         self.integral = np.zeros(3)
         self.held = [0, 0, 0]  # ticks each loop's integral was held (anti-windup)
 
-    def step(self, dt: float, pos, vel, q, ref_pos, ref_vel, yaw_ref: float) -> OuterCommand:
+    def step(self, dt: float, pos, vel, q, ref_pos, ref_vel, yaw_ref: float,
+             feedforward: bool | None = None) -> OuterCommand:
         """The command for the estimate (position NED [m], velocity [m/s], attitude q) and the
         reference (position, velocity, yaw); the integrals advance by ``dt`` [s] after, each
         unless its loop saturates (anti-windup, conditional integration): x and y hold while
         the commanded tilt is at its limit and their increment would lean further the same
         way (k_i e_v of the sign of the horizontal force asked for); z holds while the
         normalized thrust is outside ``THRUST_CLIP`` (or the force at ``max_thrust_n``) and
-        its increment would push it further out. ``held`` counts the ticks each held."""
+        its increment would push it further out. ``held`` counts the ticks each held.
+        ``feedforward``: the reference velocity fed forward (None: as the options say)."""
         opts = self.options
+        use_ff = opts.velocity_feedforward if feedforward is None else feedforward
         z, phi, u = np.empty(3), np.empty((3, 3)), np.empty(3)
         f, ev = np.empty(3), np.empty(3)
         for i in range(3):
             kp1, kp2, ki = self.gains[i]
             e = float(ref_pos[i] - pos[i])
-            ff = float(ref_vel[i]) if opts.velocity_feedforward else 0.0
+            ff = float(ref_vel[i]) if use_ff else 0.0
             ui, e_v = _ppi(kp1, kp2, ki, e, float(vel[i]), float(self.integral[i]), ff)
             phi[i] = (e, e_v, self.integral[i])
             z[i] = -e
@@ -491,6 +507,20 @@ class InFlightLearningFlight(OffboardFlight):
                            f"{t1 - t0:.1f} s ({self.config.hover_from} {self.config.hover:.3f})")
         self.event("info", f"hover thrust {hover:.3f} from {self.hover_from}")
 
+    async def _line(self, a: np.ndarray, b: np.ndarray) -> None:
+        """The transfer to the start point (module docstring, "The transfer"): a minimum-jerk
+        line, its peak speed ``transfer_speed_m_s``, its velocity [m/s] given to
+        :meth:`_send` (fed forward)."""
+        dist = float(np.linalg.norm(b - a))
+        duration = MIN_JERK_PEAK * dist / self.plan.transfer_speed_m_s
+        yaw = self.plan.mission.yaw_rad
+        async for tau in self._ticks(duration):
+            x = min(1.0, tau / duration) if duration > 0 else 1.0
+            s = x ** 3 * (10.0 - 15.0 * x + 6.0 * x * x)
+            ds = 30.0 * x * x * (1.0 - x) ** 2 / duration if duration > 0 else 0.0
+            self._send(a + s * (b - a), ds * (b - a), yaw)
+            self.display(self.phase, self.now(), self._error())
+
     def _hover_kept(self, why: str) -> None:
         self.event("warning", f"hover thrust: {why}; the law keeps {self.config.hover:.3f} from "
                    f"{self.config.hover_from}")
@@ -520,7 +550,9 @@ class InFlightLearningFlight(OffboardFlight):
         est_p = self.tel.position if self.tel.position is not None else np.asarray(pos)
         est_v = self.tel.velocity if self.tel.velocity is not None else np.zeros(3)
         q = self.tel.quaternion
-        cmd = self.law.step(dt, est_p, est_v, q, pos, vel, yaw)
+        # the transfer's straight line is fed forward (module docstring, "The transfer")
+        cmd = self.law.step(dt, est_p, est_v, q, pos, vel, yaw,
+                            True if self.phase == "transfer" else None)
         if self._primed:  # the setpoint before offboard starts is not a tick of the loop
             why = self.supervisor.tick(t, tilt_deg(q), cmd.thrust,
                                        float(np.linalg.norm(est_p - pos)),
