@@ -67,6 +67,68 @@ def test_the_law_hovers_level_at_the_hover_thrust_and_leans_towards_the_referenc
     assert tilt_deg(cmd.quaternion) == pytest.approx(30.0)
 
 
+def test_the_law_holds_its_integrals_while_tilt_or_thrust_saturate():
+    """Anti-windup: a reference 50 m north and 50 m up saturates the tilt and the thrust;
+    the integrals that would push further hold (x, z; y has no error); near the reference x
+    integrates again; saturated but leaning back, it integrates. (z's k_i made positive:
+    START's negative one unwinds the thrust.)"""
+    gains = START.copy()
+    gains[2, 2] = 0.2
+    law = OuterLaw(gains, ControllerOptions(), X500.mass_kg, X500.gravity_m_s2, 0.6, 30.0)
+    far = np.array([50.0, 0.0, -50.0])
+    for _ in range(100):
+        cmd = law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), far, np.zeros(3), 0.0)
+    assert math.degrees(abs(cmd.pitch)) == pytest.approx(30.0) and cmd.thrust > 0.98
+    assert law.integral[0] == 0.0 and law.integral[2] == 0.0 and law.held == [100, 0, 100]
+    # not saturated: integrates as before (forward Euler of e_v)
+    near = np.array([0.1, 0.0, 0.0])
+    law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), near, np.zeros(3), 0.0)
+    assert law.integral[0] == pytest.approx(0.02 * START[0, 0] * 0.1) and law.held[0] == 100
+    # saturated, but the increment would lean back (a negative velocity error): integrates
+    law = OuterLaw(START, ControllerOptions(), X500.mass_kg, X500.gravity_m_s2, 0.6, 30.0)
+    law.integral[0] = 100.0  # a large integral leans north on its own
+    cmd = law.step(0.02, np.zeros(3), np.array([1.0, 0, 0]), (1.0, 0, 0, 0), np.zeros(3),
+                   np.zeros(3), 0.0)
+    assert math.degrees(abs(cmd.pitch)) == pytest.approx(30.0)
+    assert law.integral[0] == pytest.approx(100.0 - 0.02) and law.held == [0, 0, 0]
+    # low thrust: a reference far below, the z integral holds too
+    law = OuterLaw(gains, ControllerOptions(), X500.mass_kg, X500.gravity_m_s2, 0.6, 30.0)
+    cmd = law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), np.array([0, 0, 50.0]),
+                   np.zeros(3), 0.0)
+    assert cmd.thrust < 0.02 and law.integral[2] == 0.0 and law.held == [0, 0, 1]
+
+
+def test_hover_from_hold_is_the_tilt_and_acceleration_corrected_mean_thrust():
+    from rcac_companion.flight.inflight_learning import hover_from_hold
+
+    assert hover_from_hold([0.6, 0.7], [1.0, 1.0], 0.0, 0.0, 2.0, 9.81) == pytest.approx(0.65)
+    # tilted 10 deg: only the vertical part holds the vehicle up
+    c = math.cos(math.radians(10.0))
+    assert hover_from_hold([0.7], [c], 0.0, 0.0, 2.0, 9.81) == pytest.approx(0.7 * c)
+    # climbing faster (down velocity -0.2 -> -1.18 m/s in 2 s: 0.49 m/s^2 up): less hovers
+    assert hover_from_hold([0.63], [1.0], -0.2, -1.181, 2.0, 9.81) == pytest.approx(
+        0.63 / 1.05, rel=1e-3)
+
+
+def test_attitude_targets_keep_thrust_and_tilt_of_those_with_an_attitude():
+    """ATTITUDE_TARGET as MavlinkDirect hands it over (fields as JSON): kept with an attitude,
+    not with ATTITUDE_IGNORE (0x80), a non-unit or missing quaternion, or bad JSON."""
+    from types import SimpleNamespace
+
+    from rcac_companion.flight.inflight_learning import AttitudeTargets
+
+    half = math.radians(10.0) / 2  # rolled 10 deg
+    fields = [{"type_mask": 0, "q": [math.cos(half), math.sin(half), 0, 0], "thrust": 0.6},
+              {"type_mask": 128, "q": [1, 0, 0, 0], "thrust": 0.7},
+              {"type_mask": 0, "q": [0, 0, 0, 0], "thrust": 0.7}, {"type_mask": 0}]
+    targets = AttitudeTargets(None)
+    for f in fields:
+        targets._on_message(SimpleNamespace(fields_json=json.dumps(f)), None)
+    targets._on_message(SimpleNamespace(fields_json="{"), None)
+    assert len(targets.samples) == 1
+    assert targets.samples[0] == pytest.approx((0.6, math.cos(math.radians(10.0))))
+
+
 def test_inflight_rcac_from_zero_is_ct_rcac_on_held_signals():
     """With theta0 = 0 and R_theta as given, the discretized RCAC (exact filter, the
     information by Simpson) is CT-RCAC integrated finely with the same held signals."""
@@ -261,8 +323,10 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=4) as v:
         code0, fixed, err0 = fly(learning_args(v, x500_gains, "--no-adapt"), tmp_path)
     assert code0 == 0, err0[-3000:]
+    rrd = tmp_path / "learning.rrd"
     with running_vehicle(speed_factor=SPEED, boot_s=0.5, seed=4) as v:
-        code, doc, err = fly(learning_args(v, x500_gains, "--upload-learned"), tmp_path)
+        code, doc, err = fly(learning_args(v, x500_gains, "--upload-learned", "--rerun",
+                                           f"save:{rrd}"), tmp_path)
         assert code == 0, err[-3000:]
         on_vehicle = {n: float(v.table[n]) for n in doc["learned_uploaded"]}
     assert doc["result"] == "completed" and fixed["result"] == "completed"
@@ -271,15 +335,33 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     h, h0 = doc["rms"]["horizontal"], fixed["rms"]["horizontal"]
     assert h <= 1.1 * h0 + 0.005, (h, h0)
     assert h < 0.15
-    # the gains moved, and stayed within 20 % of the start
+    # the gains moved, and stayed within 20 % of the start, all but z's k_i: it starts near
+    # zero (-0.035 N/m) and, with the thrust scale measured in PX4's Hold (no thrust offset
+    # left to hold the vehicle up against the climb's lag), moved 0.05-0.15 N/m in 40 s in
+    # the flights measured (docs/flight.md): held here to 0.3 N/m, twice the largest seen
     rel = outer_relative_change(learn["start_outer"], learn["final_outer"])
-    assert 0.0 < rel.max() <= 0.2, rel
+    assert 0.0 < np.delete(rel.ravel(), 8).max() <= 0.2, rel
+    assert abs(learn["final_outer"][2][2] - learn["start_outer"][2][2]) < 0.3, rel
     assert 40.0 <= learn["learned_s"] <= 46.0  # the transfer, the hold, the mission
     assert learn["supervisor_breach"] is None and fixed["learning"]["max_relative_change"] == 0
     # the gains over time in the recording, the last row the final gains
     t, g = read_outer_gains(Path(doc["recording"]))
     assert len(t) >= 0.9 * 40 * 50 and np.allclose(g[-1], np.ravel(learn["final_outer"]))
     assert np.allclose(g[0], np.ravel(learn["start_outer"]), rtol=1e-3)
+    # ... and in the live Rerun view: every gains row the recording has, the same values
+    from rerun.chunk import RrdReader
+
+    from rcac_companion.records.rerun_entities import GAINS
+
+    assert doc["rerun"]["gains_sent"] == len(t) and doc["rerun"]["gains_dropped"] == 0
+    assert all(doc["rerun"]["rows"][e] == len(t) for e in GAINS)
+    z_ki = [row["Scalars:scalars"][0] for c in RrdReader(str(rrd)).stream()
+            if c.entity_path == f"/{GAINS[8]}" for row in c.to_record_batch().to_pylist()]
+    assert len(z_ki) == len(t) and z_ki[-1] == pytest.approx(g[-1, 8])
+    # the thrust scale from PX4's own Hold, within 2 % of the x500's m g / T_max
+    assert learn["hover_from"].startswith("PX4's Hold") and learn["hover_parameter"] == \
+        pytest.approx(0.6)
+    assert learn["hover"] == pytest.approx(X500.hover_thrust_fraction, rel=0.02)
     # the gains file beside the recording, with provenance
     path = Path(doc["learned_gains"])
     assert path.parent == Path(doc["recording"]).parent and path.name.endswith(
