@@ -100,6 +100,7 @@ SUBSETS = {
     "attitude_flights": ["test_attitude_flights.py"],
     "px4_ready": ["test_px4_ready.py"],
     "learning_supervisor": ["test_inflight_learning.py"],
+    "inflight_learning": ["test_inflight_learning.py"],
     "fits": ["test_identification_filters.py", "test_identification.py"],
 }
 MODULE_OF = {
@@ -116,6 +117,7 @@ MODULE_OF = {
     "rcac_companion/transfer/attitude_flights.py": "attitude_flights",
     "rcac_companion/learning/px4_ready.py": "px4_ready",
     "rcac_companion/flight/learning_supervisor.py": "learning_supervisor",
+    "rcac_companion/flight/inflight_learning.py": "inflight_learning",
     "rcac_companion/identification/fits.py": "fits",
 }
 # where the modules were before the layout by stage (issue 11), for --rev of older trees
@@ -158,6 +160,7 @@ _LM_TAIL = ("\n    plant = tau_unit / ((t_motor * s + 1.0) * (inertia * s + damp
             "    gyro = _butterworth2(s, sens.gyro_cutoff_hz) * np.exp(-s * d_rate)\n"
             "    rate_loop = rate_k")
 RG, AF = "rcac_companion/flight/ringing.py", "rcac_companion/transfer/attitude_flights.py"
+IL = "rcac_companion/flight/inflight_learning.py"
 PR, SV = ("rcac_companion/learning/px4_ready.py",
           "rcac_companion/flight/learning_supervisor.py")
 FT = "rcac_companion/identification/fits.py"
@@ -746,6 +749,25 @@ MUTANTS: list[Mutant] = [
     _m("learning_supervisor-06", SV, "a non-finite estimate age passes the watchdog",
        ("if not math.isfinite(estimate_age_s) or estimate_age_s > lim.max_estimate_age_s:",
         "if estimate_age_s > lim.max_estimate_age_s:")),
+    # ------------------------------------------------------------------ inflight_learning.py
+    _m("inflight_learning-01", IL, "no anti-windup on x and y",
+       ("        hold = [tilted and push[i] * f[i] > 0.0 for i in range(2)]",
+        "        hold = [False, False]")),
+    _m("inflight_learning-02", IL, "x and y integrals held even while they unwind",
+       ("        hold = [tilted and push[i] * f[i] > 0.0 for i in range(2)]",
+        "        hold = [tilted for i in range(2)]")),
+    _m("inflight_learning-03", IL, "z held at the high thrust limit whichever way it pushes",
+       ("        hold.append((high and push[2] < 0.0) or (low and push[2] > 0.0))",
+        "        hold.append(high or (low and push[2] > 0.0))")),
+    _m("inflight_learning-04", IL, "the Hold's hover thrust not corrected for tilt",
+       ("    t = np.asarray(thrust, dtype=float) * np.asarray(cos_tilt, dtype=float)",
+        "    t = np.asarray(thrust, dtype=float)")),
+    _m("inflight_learning-05", IL, "the Hold's hover thrust not corrected for acceleration",
+       ("    return float(np.mean(t)) / (1.0 + a_up / float(gravity_m_s2))",
+        "    return float(np.mean(t))")),
+    _m("inflight_learning-06", IL, "the thrust scale ignores the measured hover (always 0.5)",
+       ("        thrust = self.hover * thrust_n / (self.mass * self.g)",
+        "        thrust = 0.5 * thrust_n / (self.mass * self.g)")),
     # ------------------------------------------------------------------ identification/fits.py
     _m("fits-01", FT, "delay shift: interpolation weights swapped",
        ("out[a:b] = (1.0 - frac) * cur + frac * prev",

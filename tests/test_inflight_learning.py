@@ -96,6 +96,14 @@ def test_the_law_holds_its_integrals_while_tilt_or_thrust_saturate():
     cmd = law.step(0.02, np.zeros(3), np.zeros(3), (1.0, 0, 0, 0), np.array([0, 0, 50.0]),
                    np.zeros(3), 0.0)
     assert cmd.thrust < 0.02 and law.integral[2] == 0.0 and law.held == [0, 0, 1]
+    # high thrust, but the increment would lower it (climbing at 1 m/s at the reference):
+    # integrates (unwinds)
+    law = OuterLaw(gains, ControllerOptions(), X500.mass_kg, X500.gravity_m_s2, 0.6, 30.0)
+    law.integral[2] = -1000.0  # a large integral pushes up on its own
+    cmd = law.step(0.02, np.zeros(3), np.array([0.0, 0.0, -1.0]), (1.0, 0, 0, 0), np.zeros(3),
+                   np.zeros(3), 0.0)
+    assert cmd.thrust > 0.98 and law.held == [0, 0, 0]
+    assert law.integral[2] == pytest.approx(-1000.0 + 0.02)
 
 
 def test_hover_from_hold_is_the_tilt_and_acceleration_corrected_mean_thrust():
