@@ -81,7 +81,7 @@ SUBSETS = {
                    "test_pinned_target_law.py", "test_pinned_learning.py",
                    "test_reproduction.py"],
     "learn": ["test_learning.py", "test_cli_learn.py", "test_bad_input.py",
-              "test_pinned_learning.py", "test_reproduction.py"],
+              "test_pinned_learning.py", "test_reproduction.py", "test_px4_ready.py"],
     "px4_mapping": ["test_px4_mapping.py", "test_transfer.py", "test_cli_validate.py",
                     "test_loop_margins.py", "test_bad_input.py", "test_pinned_mapping.py"],
     "px4_autopilot": ["test_px4_autopilot.py", "test_transfer.py", "test_sim_vehicle.py",
@@ -370,6 +370,8 @@ MUTANTS: list[Mutant] = [
         "if opts[OPT_YAW_STEP] != 0.0:")),
     _m("learn-26", LN, "initial attitude ignored",
        ("x[6:10] = setup.initial_quaternion()", "x[6] = 1.0")),
+    _m("learn-27", LN, "vehicle-plant runs at a tolerance 10x looser than measured",
+       ("VEHICLE_TOLERANCE = (1e-6, 1e-8)", "VEHICLE_TOLERANCE = (1e-5, 1e-7)")),
     # ------------------------------------------------------------------ px4_mapping.py
     _m("px4_mapping-01", MP, "roll and pitch rows swapped (issue 10)",
        ('    ("MC_ROLL_P", "MC_ROLLRATE_P", "MC_ROLLRATE_I"),\n'
