@@ -4,7 +4,8 @@ from it, and the setpoint loop's timing at 50 and 100 Hz, the transport included
 and on a deliberately loaded machine.
 
 Runs ``rcac-companion learn --vehicle x500 --plant ideal`` (the sim-learned helix gains;
-``--plant vehicle`` for gains learned on the x500's rotor model), then
+``--plant vehicle`` for gains learned on the x500's rotor model, ``--plant px4-ready`` for
+``learn --vehicle x500 --px4-ready --environment px4-gps``), then
 ``rcac-companion sim-vehicle`` and ``rcac-companion fly --connect`` as two processes per
 flight, as a user would. Every flight flies the helix for ``--duration`` s with the companion's
 outer law (``--learn-in-flight``), from the sim-learned gains, with (``learn``) or without
@@ -226,9 +227,10 @@ def main() -> None:
     ap.add_argument("--timing", action="store_true",
                     help="only the timing flights: the x500 learning at 50 and 100 Hz")
     ap.add_argument("--load", type=int, default=0, help="busy processes during the run")
-    ap.add_argument("--plant", choices=("ideal", "vehicle"), default="ideal",
+    ap.add_argument("--plant", choices=("ideal", "vehicle", "px4-ready"), default="ideal",
                     help="learn's plant for the start gains (default ideal: the paper's model, "
-                         "as the tests' gains; `vehicle`: learn --vehicle's default now)")
+                         "as the tests' gains; `vehicle`: learn --vehicle's default now; "
+                         "`px4-ready`: learn --vehicle x500 --px4-ready --environment px4-gps)")
     ap.add_argument("--inner", choices=("learned", "px4"), default="learned",
                     help="PX4's attitude loops: the sim-learned ones mapped and uploaded "
                          "(--gains FILE --clamp, default) or PX4's defaults (--params baseline "
@@ -252,8 +254,10 @@ def run(args) -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         gains = tmp / "x500-helix.toml"
-        subprocess.run([*CLI, "learn", "--vehicle", "x500", "--plant", args.plant, "--out",
-                        str(gains), "--no-plots"], check=True, capture_output=True)
+        how = (["--px4-ready", "--environment", "px4-gps"] if args.plant == "px4-ready"
+               else ["--plant", args.plant])
+        subprocess.run([*CLI, "learn", "--vehicle", "x500", *how, "--out", str(gains),
+                        "--no-plots"], check=True, capture_output=True)
         if args.timing:
             cases = [("x500-learn-50", "x500", 50.0, True),
                      ("x500-learn-100", "x500", 100.0, True)]
