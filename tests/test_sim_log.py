@@ -640,3 +640,39 @@ def test_identify_fits_the_vehicle_from_its_own_log(tmp_path, profile):
     tau = got.rotors.time_constant_up_s
     assert r.time_constant_up_s <= tau <= r.time_constant_down_s  # one lag for both ways
     assert got.px4_airframe["MPC_THR_HOVER"] == pytest.approx(0.6, abs=0.03)
+
+
+def test_a_destroyed_plugin_keeps_its_one_shot_callbacks_alive():
+    """MAVSDK may call a cancelled download's callback after its plugin is destroyed. The
+    binding frees it at destroy (the worker's segfault above, once in about 16 stalled
+    downloads); destroy_plugin keeps it, through the asyncio wrapper too."""
+    import gc
+    import weakref
+
+    from rcac_companion.flight.connection import destroy_plugin
+
+    class Callback:  # stands for a ctypes CFUNCTYPE trampoline
+        pass
+
+    class Plugin:  # the binding's: destroy() releases the callbacks
+        def __init__(self):
+            self._callbacks = [Callback()]
+            self.destroyed = False
+
+        def destroy(self):
+            self.destroyed = True
+            self._callbacks.clear()
+
+    class Wrapper:  # mavsdk.asyncio's: the plugin in _plugin
+        def __init__(self):
+            self._plugin = Plugin()
+
+        def destroy(self):
+            self._plugin.destroy()
+
+    for plugin in (Plugin(), Wrapper()):
+        inner = getattr(plugin, "_plugin", plugin)
+        alive = weakref.ref(inner._callbacks[0])
+        destroy_plugin(plugin)
+        gc.collect()
+        assert inner.destroyed and alive() is not None

@@ -219,16 +219,29 @@ class Autopilot:
         return await self.system.is_connected()
 
     def close(self) -> None:
-        for plugin in (self.telemetry, self.action, self.param, self.info):
+        for plugin in (self.telemetry, self.action, self.param, self.info, self.offboard):
             try:
-                plugin.destroy()
+                destroy_plugin(plugin)
             except Exception:  # noqa: BLE001 - closing must not fail
                 pass
-        try:
-            self.offboard.destroy()
-        except Exception:  # noqa: BLE001
-            pass
         self.mavsdk.destroy()
+
+
+_LATE_CALLBACKS: list = []
+"""The ctypes callbacks of destroyed MAVSDK plugins, kept for the process's life."""
+
+
+def destroy_plugin(plugin) -> None:
+    """Destroy a MAVSDK plugin (the asyncio wrapper or the plugin itself) without freeing the
+    callbacks of its one-shot calls (``*_async``: a log download, a listing).
+    The binding's ``destroy`` releases them at once. MAVSDK's own thread may still call one
+    later: a cancelled or stalled download's timeout. That call then jumps into freed memory.
+    A worker of the test suite died so (Segmentation fault, no Python frame, during the
+    next ``close``), once in about 16 log downloads that stalled on a cut link. Kept alive, such a
+    late call lands in the binding's handler, which catches what it raises."""
+    inner = getattr(plugin, "_plugin", plugin)
+    _LATE_CALLBACKS.extend(getattr(inner, "_callbacks", ()))
+    plugin.destroy()
 
 
 async def connect(url: ConnectionUrl, timeout_s: float = 20.0) -> Autopilot:

@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rcac_companion.errors import RcacError
+from rcac_companion.flight.connection import destroy_plugin
 from rcac_companion.flight.offboard_flight import (
     FlightAbort,
     FlightOutcome,
@@ -637,7 +638,7 @@ class IdentificationFlight(OffboardFlight):
             ulog = await self._fetch_log(base)
         if self.direct is not None:
             try:
-                self.direct.destroy()
+                destroy_plugin(self.direct)
             except Exception:  # noqa: BLE001
                 pass
         extra |= self._report(ulog)

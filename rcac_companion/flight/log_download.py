@@ -73,6 +73,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rcac_companion.errors import RcacError
+from rcac_companion.flight.connection import destroy_plugin
 
 SDLOG_DEFAULT, SDLOG_SYSID, SDLOG_HIGH_RATE = 1, 8, 16
 IDENTIFICATION_BITS = SDLOG_SYSID | SDLOG_HIGH_RATE
@@ -144,7 +145,7 @@ async def list_logs(autopilot, timeout_s: float = 15.0) -> list[LogEntry]:
     try:
         return await _entries(plugin, timeout_s, LogFilesError, LogFilesResult)
     finally:
-        plugin.destroy()
+        destroy_plugin(plugin)
 
 
 async def _entries(plugin, timeout_s: float, LogFilesError, LogFilesResult) -> list[LogEntry]:
@@ -213,7 +214,7 @@ async def download_log(autopilot, dest_dir: Path, entry: LogEntry | int | None =
         partial.replace(final)
         return final
     finally:
-        plugin.destroy()
+        destroy_plugin(plugin)
 
 
 async def _settled(plugin, chosen: LogEntry, settle_s: float, LogFilesError,
