@@ -158,7 +158,7 @@ AO = "sim/aot.py"
 _LM_HEAD = '"angular_nm_per_rad_s") else 0.0\n    '
 _LM_TAIL = ("\n    plant = tau_unit / ((t_motor * s + 1.0) * (inertia * s + damping))\n"
             "    gyro = _butterworth2(s, sens.gyro_cutoff_hz) * np.exp(-s * d_rate)\n"
-            "    rate_loop = rate_k")
+            "    return f, s")
 RG, AF = "rcac_companion/flight/ringing.py", "rcac_companion/transfer/attitude_flights.py"
 IL = "rcac_companion/flight/inflight_learning.py"
 PR, SV = ("rcac_companion/learning/px4_ready.py",
@@ -609,8 +609,7 @@ MUTANTS: list[Mutant] = [
         "pm, fc = math.degrees(ph) - 180.0, float(f)")),
     _m("loop_margins-03", LM, "gain margin sign",
        ("gm, fp = -20.0 * math.log10(g), float(f)", "gm, fp = 20.0 * math.log10(g), float(f)")),
-    # 04-08 in axis_margins (attitude_gain_limits, issue 19, repeats these lines: the
-    # snippets carry axis_margins' own neighbours, _LM_TAIL its next line)
+    # 04-08 in _axis_model, which axis_margins and attitude_gain_limits share
     _m("loop_margins-04", LM, "roll inertia on every axis",
        ("inertia = vehicle.inertia_kg_m2[i]\n    damping = vehicle.drag.angular_nm_per_rad_s[i] "
         "if", "inertia = vehicle.inertia_kg_m2[0]\n    damping = "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil: MAVLink 2, as PX4 speaks
 
@@ -41,3 +42,14 @@ def running_vehicle(parameters=None, **config):
 def api_url(vehicle) -> str:
     """The MAVSDK URL that listens where the vehicle's API link sends."""
     return f"udpin://127.0.0.1:{vehicle.config.ports['api'][1]}"
+
+
+def wait_until(cond, timeout_s: float) -> bool:
+    """Poll ``cond()`` every 50 ms of wall time until it is true (True) or ``timeout_s`` has
+    passed (False)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False

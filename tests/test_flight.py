@@ -20,7 +20,7 @@ from sim.pacing import PacingPolicy
 from sim.px4_commander import Mode
 from sim.px4_parameters import GAIN_PARAMETERS, px4_defaults
 from sim.vehicles import X500
-from sim_helpers import api_url, running_vehicle
+from sim_helpers import api_url, running_vehicle, wait_until
 
 SPEED = 10.0  # a tenth of the flight time; twice that is at the edge on a busy 2-core machine
 # A busy 2-core machine can hold the app back 0.1 s of wall time, 1 s of the vehicle's at 10x:
@@ -45,15 +45,6 @@ def fly(args, tmp_path, timeout=180):
     except json.JSONDecodeError:
         doc = None
     return proc.returncode, doc, proc.stderr
-
-
-def wait_until(cond, timeout_s):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def unaffected_rms(recording, timing):

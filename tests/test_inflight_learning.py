@@ -9,7 +9,6 @@ import math
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +29,7 @@ from rcac_companion.learning.controller import ControllerOptions
 from rcac_companion.learning.hyperparameters import load_hyperparameters
 from rcac_companion.learning.rcac import CTRCAC
 from sim.vehicles import X500
-from sim_helpers import api_url, running_vehicle
+from sim_helpers import api_url, running_vehicle, wait_until
 
 SPEED = 5.0  # the law runs in this process at 50 Hz of flight time: 250 Hz of wall time
 START = np.array([[1.8, 2.5, 0.25], [1.8, 2.45, 0.19], [1.8, 2.7, -0.035]])
@@ -449,15 +448,6 @@ def test_a_diverging_learning_run_is_caught_inside_the_2_m_box_and_uploads_nothi
     flown = with_phase_margin(gains_to_px4(load_gains(x500_gains).values, X500, clamp=True),
                               X500)
     assert uploaded_xy == pytest.approx(flown.values["MPC_XY_P"], rel=1e-5)
-
-
-def wait_until(cond, timeout_s):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 @pytest.mark.slow

@@ -102,15 +102,12 @@ def _margins(freq_hz: np.ndarray, loop: np.ndarray) -> tuple[float, float, float
     return pm, fc, gm, fp
 
 
-def axis_margins(axis: str, values: dict[str, float], vehicle, environment,
-                 freq_hz: np.ndarray | None = None) -> LoopMargins:
-    """The margins of ``axis`` for PX4 parameters ``values`` (missing names: PX4's defaults)
-    on ``vehicle`` (a profile with rotors) in ``environment`` (loop rates, gyro filter,
-    feedback delay)."""
-    from sim.px4_parameters import px4_defaults
-
-    p = px4_defaults(vehicle.px4_airframe) | dict(values)
-    k_att, rate_p, rate_i, rate_d, rate_k = (float(p[n]) for n in _NAMES[axis])
+def _axis_model(axis: str, vehicle, environment, freq_hz: np.ndarray | None):
+    """The frequency-domain pieces of one axis that :func:`axis_margins` and
+    :func:`attitude_gain_limits` share: ``(f, s, plant, gyro, d_att)``, the frequency grid
+    [Hz] and s = j 2 pi f, the torque-per-unit plant with its motor lag [rad/s^2 per PX4
+    unit, as rate over unit], the measured rate's filter and delay, and the attitude loop's
+    feedback delay [s]."""
     i = AXES.index(axis)
     r = vehicle.rotors
     inertia = vehicle.inertia_kg_m2[i]
@@ -126,6 +123,19 @@ def axis_margins(axis: str, values: dict[str, float], vehicle, environment,
     d_att = d + 0.5 / environment.attitude_loop_hz
     plant = tau_unit / ((t_motor * s + 1.0) * (inertia * s + damping))
     gyro = _butterworth2(s, sens.gyro_cutoff_hz) * np.exp(-s * d_rate)
+    return f, s, plant, gyro, d_att
+
+
+def axis_margins(axis: str, values: dict[str, float], vehicle, environment,
+                 freq_hz: np.ndarray | None = None) -> LoopMargins:
+    """The margins of ``axis`` for PX4 parameters ``values`` (missing names: PX4's defaults)
+    on ``vehicle`` (a profile with rotors) in ``environment`` (loop rates, gyro filter,
+    feedback delay)."""
+    from sim.px4_parameters import px4_defaults
+
+    p = px4_defaults(vehicle.px4_airframe) | dict(values)
+    k_att, rate_p, rate_i, rate_d, rate_k = (float(p[n]) for n in _NAMES[axis])
+    f, s, plant, gyro, d_att = _axis_model(axis, vehicle, environment, freq_hz)
     rate_loop = rate_k * ((rate_p + rate_i / s) + rate_d * s) * plant * gyro
     closed_rate = (rate_k * (rate_p + rate_i / s) * plant) / (1.0 + rate_loop)
     att_loop = k_att * closed_rate / s * np.exp(-s * d_att)
@@ -194,20 +204,7 @@ def attitude_gain_limits(axis: str, vehicle, environment, rate_p: np.ndarray,
     ``-(180 - margin)`` deg: below w_pm the phase is above that, so a first gain crossover
     there has more margin, and at w_pm the loop gain is at most 1. (That is what
     :func:`enforce_phase_margin`'s bisection finds, to its 0.5 %.)"""
-    i = AXES.index(axis)
-    r = vehicle.rotors
-    inertia = vehicle.inertia_kg_m2[i]
-    damping = vehicle.drag.angular_nm_per_rad_s[i]
-    tau_unit = r.torque_per_unit_nm()[i]
-    t_motor = 0.5 * (r.time_constant_up_s + r.time_constant_down_s)
-    sens = environment.sensors
-    f = np.geomspace(0.01, 0.45 * environment.rate_loop_hz, 4000) if freq_hz is None else freq_hz
-    s = 2j * math.pi * f
-    d = sens.delay_s
-    d_rate = d + 0.5 / environment.rate_loop_hz
-    d_att = d + 0.5 / environment.attitude_loop_hz
-    plant = tau_unit / ((t_motor * s + 1.0) * (inertia * s + damping))
-    gyro = _butterworth2(s, sens.gyro_cutoff_hz) * np.exp(-s * d_rate)
+    f, s, plant, gyro, d_att = _axis_model(axis, vehicle, environment, freq_hz)
     p = np.asarray(rate_p, dtype=float)[:, None, None]
     ki = np.asarray(rate_i, dtype=float)[None, :, None]
     pi_term = p + ki / s
