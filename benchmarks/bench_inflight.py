@@ -238,6 +238,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--r-theta-scale", type=float, default=None,
                     help="--learn-r-theta-scale of the learning flights (default: fly's)")
+    ap.add_argument("--hover", choices=("hold", "parameter"), default="hold",
+                    help="fly's --learn-hover: the law's thrust scale measured in PX4's Hold "
+                    "(default) or MPC_THR_HOVER as the vehicle has it")
+    ap.add_argument("--hyperparameters", default=None,
+                    help="fly's --learn-hyperparameters (default: fly's)")
     ap.add_argument("--only", default="", help="comma-separated tags to run")
     args = ap.parse_args()
     busy = [subprocess.Popen([sys.executable, "-c", "from benchmarks.bench_inflight import "
@@ -273,8 +278,11 @@ def run(args) -> None:
         for tag, vehicle, rate, adapt in cases:
             if only and tag not in only:
                 continue
-            extra = () if args.r_theta_scale is None else (
-                "--learn-r-theta-scale", str(args.r_theta_scale))
+            extra = ("--learn-hover", args.hover)
+            if args.r_theta_scale is not None:
+                extra += ("--learn-r-theta-scale", str(args.r_theta_scale))
+            if args.hyperparameters is not None:
+                extra += ("--learn-hyperparameters", args.hyperparameters)
             row = flight(tmp, gains, vehicle, args.seed, args.speed, args.duration, rate,
                          adapt, tag, extra, args.inner)
             rows.append(row)
@@ -282,7 +290,8 @@ def run(args) -> None:
             print(json.dumps(row), flush=True)
         print(json.dumps({"speed": args.speed, "duration": args.duration,
                           "vehicles": args.vehicles, "load": args.load, "seed": args.seed,
-                          "plant": args.plant, "inner": args.inner,
+                          "plant": args.plant, "inner": args.inner, "hover": args.hover,
+                          "hyperparameters": args.hyperparameters,
                           "load_average": os.getloadavg(),
                           "flights": rows}, indent=1))
 

@@ -310,9 +310,9 @@ def fly(args, tmp_path, timeout=240):
     return proc.returncode, doc, proc.stderr
 
 
-def learning_args(v, gains, *more):
+def learning_args(v, gains, *more, duration_s: float = 40.0):
     return ["helix", "--gains", str(gains), "--clamp", "--connect", api_url(v),
-            "--speed-factor", str(SPEED), "--learn-in-flight", "--duration", "40",
+            "--speed-factor", str(SPEED), "--learn-in-flight", "--duration", f"{duration_s:g}",
             "--learn-watchdog", "1.0", *more]  # 0.2 s of wall time: a busy 2-core machine
     # holds this process back that long now and then (the watchdog's own test is a unit test)
 
@@ -387,6 +387,47 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     assert on_vehicle and all(on_vehicle[n] == pytest.approx(mapped.values[n], rel=1e-5)
                               for n in on_vehicle)
     assert "--upload-learned: " in err and "uploaded (verified)" in err
+
+
+def last_rms(recording: Path, window_s: float) -> dict:
+    """Horizontal and z RMS of the tracking error over the mission's last ``window_s`` [m]."""
+    from rcac_companion.records.metrics import error_stats
+    from rcac_companion.records.read_log import read_flight_log
+
+    log = read_flight_log(recording)
+    start, end = log.scoring_window
+    return error_stats(log.tracking.t, log.tracking.value, (end - window_s, end))["rms"]
+
+
+@pytest.mark.slow
+def test_learning_recovers_the_sag_of_a_hover_thrust_parameter_15_percent_low(x500_gains,
+                                                                              tmp_path):
+    """MPC_THR_HOVER 0.51 on the x500 (0.592 to hover) as the law's thrust scale
+    (``--learn-hover parameter``: as on a PX4 that does not stream ATTITUDE_TARGET): the
+    sim-learned z loop (integral gain -0.035 N/m) hangs the vehicle low; learning moves z's
+    integral gain positive and tracks as the x500 with its true hover does."""
+    low = {"MPC_THR_HOVER": 0.51}
+    with running_vehicle(low, speed_factor=SPEED, boot_s=0.5, seed=6) as v:
+        code0, fixed, err0 = fly(learning_args(v, x500_gains, "--no-adapt", "--learn-hover",
+                                               "parameter", duration_s=30), tmp_path)
+    assert code0 == 0, err0[-3000:]
+    with running_vehicle(low, speed_factor=SPEED, boot_s=0.5, seed=6) as v:
+        code, doc, err = fly(learning_args(v, x500_gains, "--learn-hover", "parameter",
+                                           duration_s=30), tmp_path)
+    assert code == 0, err[-3000:]
+    for d in (fixed, doc):
+        assert d["learning"]["hover"] == pytest.approx(0.51) and \
+            d["learning"]["hover_from"] == "MPC_THR_HOVER" and not d["learning"]["hover_measured"]
+    before, after = last_rms(Path(fixed["recording"]), 10.0), last_rms(Path(doc["recording"]),
+                                                                        10.0)
+    assert before["z"] > 0.3, before  # the sag: 14 % of m g missing, no integral to hold it
+    assert after["z"] < 0.15 and after["z"] < 0.3 * before["z"], (after, before)
+    assert after["horizontal"] <= 1.1 * before["horizontal"] + 0.005, (after, before)
+    start, final = np.asarray(doc["learning"]["start_outer"]), np.asarray(
+        doc["learning"]["final_outer"])
+    assert start[2, 2] < 0.0 < final[2, 2], final  # z's integral gain turned positive
+    rel = outer_relative_change(start, final)
+    assert rel[:2].max() <= 0.2, rel  # x and y barely move: nothing to recover there
 
 
 def bad_hyperparameters(tmp_path) -> Path:

@@ -159,6 +159,10 @@ def add_learning_arguments(fly: argparse.ArgumentParser) -> None:
     g.add_argument("--upload-learned", action="store_true",
                    help="after a completed learning flight: map the learned gains (--mapping, "
                    "--clamp) and upload them verified; nothing after an aborted one")
+    g.add_argument("--learn-hover", choices=("hold", "parameter"), default="hold",
+                   help="the law's thrust scale: hold (measured in PX4's Hold after the "
+                   "take-off, MPC_THR_HOVER if that fails; default) or parameter "
+                   "(MPC_THR_HOVER as the vehicle has it)")
     g.add_argument("--learn-watchdog", type=positive_number, default=0.3, metavar="S",
                    help="supervisor: most flight time between two setpoints, and the oldest "
                    "position estimate a setpoint may use (default 0.3 s)")
@@ -197,7 +201,8 @@ def learning_request(args: argparse.Namespace, vehicle, source):
                             learn=not args.no_adapt, upload_learned=args.upload_learned,
                             mapping=args.mapping, clamp=args.clamp,
                             min_phase_margin_deg=args.min_phase_margin,
-                            r_theta_scale=args.learn_r_theta_scale)
+                            r_theta_scale=args.learn_r_theta_scale,
+                            measure_hover=args.learn_hover == "hold")
 
 
 def cmd_fly(args: argparse.Namespace) -> int:

@@ -651,6 +651,7 @@ class InFlightLearning:
     Attributes:
         start: the start gains; hyperparameters: CT-RCAC's; limits: the supervisor's.
         learn: adapt (False: fly the law with the start gains only).
+        measure_hover: the thrust scale from PX4's Hold (False: MPC_THR_HOVER as given).
         upload_learned: map the final gains (``mapping``, ``clamp``, the attitude loops'
             ``min_phase_margin_deg``) and upload them verified, only after a completed flight.
         flight: the flight, once made.
@@ -665,6 +666,7 @@ class InFlightLearning:
     clamp: bool = False
     min_phase_margin_deg: float = 45.0
     r_theta_scale: float = 1.0
+    measure_hover: bool = True
     flight: InFlightLearningFlight | None = None
 
 
@@ -682,12 +684,12 @@ async def learning_flight(req, ap, observers, stop, display) -> InFlightLearning
         hover, hover_from = vehicle.hover_thrust_fraction, f"the profile {vehicle.name!r}"
     config = LearningConfig(lr.start, lr.hyperparameters, vehicle.mass_kg,
                             vehicle.gravity_m_s2, float(hover), lr.limits, lr.learn,
-                            vehicle.name, hover_from, lr.r_theta_scale)
+                            vehicle.name, hover_from, lr.r_theta_scale, lr.measure_hover)
     flight = InFlightLearningFlight(ap, req.plan, config, observers, stop, display)
     lr.flight = flight
+    then = ", then measured in PX4's Hold" if lr.measure_hover else ", --learn-hover parameter"
     req.say(f"learning in flight: outer loops on the companion at {req.plan.rate_hz:g} Hz from "
-            f"{lr.start.label} (hover thrust {hover:.3f} from {hover_from}, then measured in "
-            f"PX4's Hold); CT-RCAC "
+            f"{lr.start.label} (hover thrust {hover:.3f} from {hover_from}{then}); CT-RCAC "
             f"{'on' if lr.learn else 'off'} ({lr.hyperparameters.name}, R_theta x"
             f"{lr.r_theta_scale:g})")
     return flight
