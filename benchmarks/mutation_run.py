@@ -769,6 +769,17 @@ MUTANTS: list[Mutant] = [
     _m("inflight_learning-06", IL, "the thrust scale ignores the measured hover (always 0.5)",
        ("        thrust = self.hover * thrust_n / (self.mass * self.g)",
         "        thrust = 0.5 * thrust_n / (self.mass * self.g)")),
+    _m("inflight_learning-07", IL, "--learn-hover parameter measures the Hold all the same",
+       ("        if not self.config.measure_hover:\n            return\n",
+        "        if False:\n            return\n")),
+    _m("inflight_learning-08", IL, "the flight's prior centred on zero, not on the start gains",
+       ('np.linalg.solve(np.diag(rt) + lp["info"], rt * self.theta0[i] - lp["beta"])',
+        'np.linalg.solve(np.diag(rt) + lp["info"], -lp["beta"])')),
+    _m("inflight_learning-09", IL, "the retrospective cost without the applied input u_f",
+       ("lp[\"beta\"] += w * (f0[:3] * (z[i] - f0[3]) + 4.0 * fm[:3] * (z[i] - fm[3])\n"
+        "                               + f1[:3] * (z[i] - f1[3]))",
+        "lp[\"beta\"] += w * (f0[:3] * z[i] + 4.0 * fm[:3] * z[i]\n"
+        "                               + f1[:3] * z[i])")),
     # ------------------------------------------------------------------ identification/fits.py
     _m("fits-01", FT, "delay shift: interpolation weights swapped",
        ("out[a:b] = (1.0 - frac) * cur + frac * prev",

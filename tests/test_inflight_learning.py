@@ -541,6 +541,7 @@ def test_a_link_drop_mid_learning_saves_partial_gains_and_uploads_nothing(x500_g
 @pytest.mark.parametrize("args, said", [
     (["--start-gains", "baseline"], "--start-gains needs --learn-in-flight"),
     (["--upload-learned"], "--upload-learned needs --learn-in-flight"),
+    (["--learn-hover", "parameter"], "--learn-hover needs --learn-in-flight"),
     (["--learn-in-flight", "--upload-learned", "--restore-after"], "contradict each other"),
     (["--learn-in-flight", "--upload-learned", "--no-adapt"], "nothing is learned"),
     (["--learn-in-flight", "--start-gains", "PAPER"], "learned for the vehicle 'paper'"),

@@ -178,6 +178,7 @@ def learning_request(args: argparse.Namespace, vehicle, source):
     opts = ("start_gains", "upload_learned", "no_adapt")
     if not args.learn_in_flight:
         given = [o for o in opts if getattr(args, o)]
+        given += ["learn_hover"] if args.learn_hover != "hold" else []
         if given:
             raise RcacError(f"--{given[0].replace('_', '-')} needs --learn-in-flight")
         return None
