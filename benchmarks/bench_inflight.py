@@ -151,8 +151,8 @@ def peak_error(recording: Path, until_s: float) -> float:
 
 
 def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, duration: float,
-           rate: float, adapt: bool, tag: str, extra: tuple = (), inner: str = "learned"
-           ) -> dict:
+           rate: float, adapt: bool, tag: str, extra: tuple = (), inner: str = "learned",
+           start: Path | None = None) -> dict:
     n = free_instance(first=30, last=39)
     stats = tmp / f"vehicle-{tag}.json"
     trace = tmp / f"trace-{tag}.json"
@@ -166,7 +166,9 @@ def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, durati
     record = tmp / f"{tag}.mcap"
     t0 = time.monotonic()
     upload = ["--gains", str(gains), "--clamp"] if inner == "learned" else [
-        "--params", "baseline", "--start-gains", str(gains)]
+        "--params", "baseline"]
+    if start is not None or inner != "learned":
+        upload += ["--start-gains", str(start or gains)]
     fly = subprocess.run([*CLI, "fly", "helix", *upload, "--vehicle",
                           "x500", "--connect", f"udpin://127.0.0.1:{14540 + n}",
                           "--speed-factor", str(speed), "--duration", str(duration), "--rate",
@@ -243,6 +245,9 @@ def main() -> None:
                     "(default) or MPC_THR_HOVER as the vehicle has it")
     ap.add_argument("--hyperparameters", default=None,
                     help="fly's --learn-hyperparameters (default: fly's)")
+    ap.add_argument("--outer-scale", type=float, default=1.0,
+                    help="start the companion's law from the sim-learned outer gains times this "
+                    "(the attitude gains uploaded as learned)")
     ap.add_argument("--only", default="", help="comma-separated tags to run")
     args = ap.parse_args()
     busy = [subprocess.Popen([sys.executable, "-c", "from benchmarks.bench_inflight import "
@@ -263,6 +268,14 @@ def run(args) -> None:
                else ["--plant", args.plant])
         subprocess.run([*CLI, "learn", "--vehicle", "x500", *how, "--out", str(gains),
                         "--no-plots"], check=True, capture_output=True)
+        start = None
+        if args.outer_scale != 1.0:
+            from rcac_companion.gains import GainSet, load_gains, save_gains
+
+            learned = load_gains(gains)
+            values = learned.values.copy()
+            values[:3] *= args.outer_scale
+            start = save_gains(GainSet(values, dict(learned.provenance)), tmp / "start.toml")
         if args.timing:
             cases = [("x500-learn-50", "x500", 50.0, True),
                      ("x500-learn-100", "x500", 100.0, True)]
@@ -284,13 +297,14 @@ def run(args) -> None:
             if args.hyperparameters is not None:
                 extra += ("--learn-hyperparameters", args.hyperparameters)
             row = flight(tmp, gains, vehicle, args.seed, args.speed, args.duration, rate,
-                         adapt, tag, extra, args.inner)
+                         adapt, tag, extra, args.inner, start)
             rows.append(row)
             time.sleep(2.0)  # the vehicle's ports released before the next one binds
             print(json.dumps(row), flush=True)
         print(json.dumps({"speed": args.speed, "duration": args.duration,
                           "vehicles": args.vehicles, "load": args.load, "seed": args.seed,
                           "plant": args.plant, "inner": args.inner, "hover": args.hover,
+                          "outer_scale": args.outer_scale,
                           "hyperparameters": args.hyperparameters,
                           "load_average": os.getloadavg(),
                           "flights": rows}, indent=1))

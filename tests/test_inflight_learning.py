@@ -300,6 +300,38 @@ def test_supervisor_limits_refuse_nonsense():
         SupervisorLimits(thrust_min=0.9, thrust_max=0.5)
 
 
+def test_learn_hover_parameter_keeps_mpc_thr_hover_and_measures_nothing(tmp_path):
+    """``--learn-hover parameter``: the Hold's thrust is not read (an autopilot with no
+    MavlinkDirect is not touched) and the law flies MPC_THR_HOVER; ``hold``, the default,
+    tries and says why it keeps the parameter."""
+    import asyncio
+    from types import SimpleNamespace
+
+    from rcac_companion.cli import build_parser
+    from rcac_companion.cli.fly import learning_request
+    from rcac_companion.flight.inflight_learning import InFlightLearningFlight, LearningConfig
+    from rcac_companion.flight.offboard_flight import FlightPlan
+    from rcac_companion.missions import load_mission
+
+    for flag, measured in (("parameter", False), ("hold", True)):
+        args = build_parser().parse_args(["fly", "helix", "--params", "baseline",
+                                          "--learn-in-flight", "--learn-hover", flag])
+        lr = learning_request(args, X500, SimpleNamespace(kind="params", path=None))
+        assert lr.measure_hover is measured
+        config = LearningConfig(lr.start, lr.hyperparameters, X500.mass_kg, X500.gravity_m_s2,
+                                0.51, lr.limits, measure_hover=lr.measure_hover)
+        flight = InFlightLearningFlight(SimpleNamespace(), FlightPlan(load_mission("helix")),
+                                        config)
+        asyncio.run(flight._in_hold_before_offboard())
+        assert flight.law.hover == 0.51 and not flight.hover_measured
+        said = [text for _, level, text in flight.events if level == "warning"]
+        if measured:
+            assert len(said) == 1 and "ATTITUDE_TARGET not subscribed" in said[0], said
+            assert "keeps 0.510 from MPC_THR_HOVER" in said[0], said
+        else:
+            assert said == [], said
+
+
 # ---------------------------------------------------------------- flights
 def fly(args, tmp_path, timeout=240):
     """``rcac-companion fly ... --json`` in its own process: (code, summary, stderr)."""
