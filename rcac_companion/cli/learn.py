@@ -15,7 +15,7 @@ from rcac_companion.cli.common import (
     phase_margin_type,
     positive_seconds,
 )
-from rcac_companion.errors import RcacError
+from rcac_companion.errors import DivergedError, RcacError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -138,9 +138,16 @@ def cmd_learn(args: argparse.Namespace) -> int:
         check_writable_folder(plot_dir)
     kernels = _kernels_note(args.integrator)
     started = time.perf_counter()
-    with progress_bar(f"learning {mission.name}, {duration:g} s", enabled=True) as advance:
-        run, gains = learn_gains(mission, hp, vehicle, duration, args.step, progress=advance,
-                                 integrator=args.integrator, plant=plant, feasible=feasible)
+    try:
+        with progress_bar(f"learning {mission.name}, {duration:g} s", enabled=True) as advance:
+            run, gains = learn_gains(mission, hp, vehicle, duration, args.step,
+                                     progress=advance, integrator=args.integrator, plant=plant,
+                                     feasible=feasible)
+    except DivergedError as exc:
+        if feasible is None and hp.name == "px4-ready":  # its light R_theta lean on the projection
+            raise DivergedError(f"{exc} (the px4-ready preset is made for learn --px4-ready "
+                                "--vehicle V: its weights rely on that projection)") from None
+        raise
     compute_s = time.perf_counter() - started
 
     plots: list[Path] = []
