@@ -185,7 +185,7 @@ def flight(tmp: Path, gains: Path, vehicle: str, seed: int, speed: float, durati
     learn = doc.get("learning") or {}
     out = {"tag": tag, "result": doc["result"], "reason": doc["reason"], "wall_s": wall,
            "hover": learn.get("hover"), "hover_from": learn.get("hover_from"),
-           "hover_measured": learn.get("hover_measured")}
+           "hover_measured": learn.get("hover_measured"), "swing": learn.get("swing")}
     if doc["result"] != "completed":
         out["events"] = [f"{e['t_s']:.2f} {e['text']}" for e in doc.get("events", [])][-8:]
         return out

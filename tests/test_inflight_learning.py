@@ -462,6 +462,39 @@ def test_learning_recovers_the_sag_of_a_hover_thrust_parameter_15_percent_low(x5
     assert rel[:2].max() <= 0.2, rel  # x and y barely move: nothing to recover there
 
 
+@pytest.mark.slow
+def test_a_swing_on_an_airframe_of_more_inertia_is_backed_off_and_the_flight_completes(
+        x500_gains, tmp_path):
+    """The x500 with 1.5 times its inertia under the x500's sim-learned gains (PX4's attitude
+    loops slower than they were mapped for): the companion's horizontal loop swings until the
+    supervisor lands it, learning or not (docs/flight.md); the swing monitor backs the x and y
+    gains off and the same flight completes."""
+    import dataclasses
+
+    heavy = dataclasses.replace(X500, name="x500-inertia1.5",
+                                inertia_kg_m2=tuple(1.5 * i for i in X500.inertia_kg_m2))
+    with running_vehicle(vehicle=heavy, speed_factor=SPEED, boot_s=0.5, seed=7) as v:
+        code0, off, err0 = fly(learning_args(v, x500_gains, "--learn-swing", "0"), tmp_path)
+    assert off is not None, err0[-3000:]
+    with running_vehicle(vehicle=heavy, speed_factor=SPEED, boot_s=0.5, seed=7) as v:
+        code, doc, err = fly(learning_args(v, x500_gains), tmp_path)
+    assert code0 != 0 and off["result"] == "aborted", off["reason"]
+    assert off["reason"].startswith(("supervisor: tracking error", "supervisor: tilt")), \
+        off["reason"]
+    assert off["learning"]["swing"] is None
+    assert code == 0 and doc["result"] == "completed", (doc["reason"], err[-3000:])
+    swing = doc["learning"]["swing"]
+    assert swing["backoffs"] and min(swing["factor"].values()) < 0.9, swing
+    assert min(swing["factor"].values()) >= 0.6 - 1e-9
+    assert all(b["amplitude_m"] > 0.15 for b in swing["backoffs"])
+    assert any(e["text"].startswith("swing ") for e in doc["events"])
+    assert last_rms(Path(doc["recording"]), 10.0)["horizontal"] < 0.12
+    # the gains applied are the backed-off ones, inside the supervisor's bounds
+    start, final = np.asarray(doc["learning"]["start_outer"]), np.asarray(
+        doc["learning"]["final_outer"])
+    assert np.all(final[:2, :2] < start[:2, :2]) and doc["learning"]["supervisor_breach"] is None
+
+
 def bad_hyperparameters(tmp_path) -> Path:
     """The default preset with R_theta 1e-4 and R_z 1e6 on the outer loops: the gains leap."""
     text = (Path(__file__).resolve().parents[1] / "rcac_companion" / "presets"
@@ -574,6 +607,8 @@ def test_a_link_drop_mid_learning_saves_partial_gains_and_uploads_nothing(x500_g
     (["--start-gains", "baseline"], "--start-gains needs --learn-in-flight"),
     (["--upload-learned"], "--upload-learned needs --learn-in-flight"),
     (["--learn-hover", "parameter"], "--learn-hover needs --learn-in-flight"),
+    (["--learn-swing", "0"], "--learn-swing needs --learn-in-flight"),
+    (["--learn-in-flight", "--learn-swing", "-1"], "swing amplitude -1 m must be >= 0"),
     (["--learn-in-flight", "--upload-learned", "--restore-after"], "contradict each other"),
     (["--learn-in-flight", "--upload-learned", "--no-adapt"], "nothing is learned"),
     (["--learn-in-flight", "--start-gains", "PAPER"], "learned for the vehicle 'paper'"),

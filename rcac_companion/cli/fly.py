@@ -135,6 +135,7 @@ IDENTIFY_ONLY = ("out", "mass", "base", "force")
 
 
 DEFAULT_R_THETA_SCALE = 100.0
+DEFAULT_SWING_M = 0.1  # rcac_companion.flight.swing_monitor.SwingLimits().amplitude_m
 
 
 def add_learning_arguments(fly: argparse.ArgumentParser) -> None:
@@ -163,6 +164,10 @@ def add_learning_arguments(fly: argparse.ArgumentParser) -> None:
                    help="the law's thrust scale: hold (measured in PX4's Hold after the "
                    "take-off, MPC_THR_HOVER if that fails; default) or parameter "
                    "(MPC_THR_HOVER as the vehicle has it)")
+    g.add_argument("--learn-swing", type=float, default=DEFAULT_SWING_M, metavar="M",
+                   help="back an axis' horizontal outer gains off (x0.85 each time, to x0.6 "
+                   "at most) when its tracking error swings at 0.2-1.5 Hz, this far and not "
+                   f"dying out, during the mission; 0: never (default {DEFAULT_SWING_M:g} m)")
     g.add_argument("--learn-watchdog", type=positive_number, default=0.3, metavar="S",
                    help="supervisor: most flight time between two setpoints, and the oldest "
                    "position estimate a setpoint may use (default 0.3 s)")
@@ -179,11 +184,13 @@ def learning_request(args: argparse.Namespace, vehicle, source):
     if not args.learn_in_flight:
         given = [o for o in opts if getattr(args, o)]
         given += ["learn_hover"] if args.learn_hover != "hold" else []
+        given += ["learn_swing"] if args.learn_swing != DEFAULT_SWING_M else []
         if given:
             raise RcacError(f"--{given[0].replace('_', '-')} needs --learn-in-flight")
         return None
     from rcac_companion.flight.inflight_learning import InFlightLearning, start_gains
     from rcac_companion.flight.learning_supervisor import SupervisorLimits
+    from rcac_companion.flight.swing_monitor import SwingLimits
     from rcac_companion.learning.hyperparameters import load_hyperparameters
 
     if args.upload_learned and args.restore_after:
@@ -203,7 +210,9 @@ def learning_request(args: argparse.Namespace, vehicle, source):
                             mapping=args.mapping, clamp=args.clamp,
                             min_phase_margin_deg=args.min_phase_margin,
                             r_theta_scale=args.learn_r_theta_scale,
-                            measure_hover=args.learn_hover == "hold")
+                            measure_hover=args.learn_hover == "hold",
+                            swing=SwingLimits(amplitude_m=args.learn_swing)
+                            if args.learn_swing != 0 else None)
 
 
 def cmd_fly(args: argparse.Namespace) -> int:

@@ -87,6 +87,8 @@ from rcac_companion.errors import RcacError
 from rcac_companion.flight.identification_flight import euler_to_quaternion, tilt_deg
 from rcac_companion.flight.learning_supervisor import Supervisor, SupervisorLimits
 from rcac_companion.flight.offboard_flight import FlightAbort, FlightPlan, OffboardFlight
+from rcac_companion.flight.swing_monitor import AXES as SWING_AXES
+from rcac_companion.flight.swing_monitor import SwingLimits, SwingMonitor
 from rcac_companion.learning.controller import ControllerOptions, force_to_attitude, ppi_loop
 from rcac_companion.learning.rcac import realize_filter
 
@@ -428,6 +430,7 @@ class LearningConfig:
     hover_from: str = "MPC_THR_HOVER"
     r_theta_scale: float = 1.0
     measure_hover: bool = True
+    swing: SwingLimits | None = SwingLimits()
 
 
 @dataclass
@@ -452,6 +455,8 @@ class InFlightLearningFlight(OffboardFlight):
                             config.gravity_m_s2, config.hover, config.limits.max_tilt_deg)
         self.rcac = InFlightRCAC(config.hyperparameters, start[:3], config.r_theta_scale)
         self.supervisor = Supervisor(start[:3], config.limits)
+        self.swing = (SwingMonitor(plan.rate_hz, config.swing)
+                      if config.learn and config.swing is not None else None)
         self.record = LearningRecord()
         self._last_t: float | None = None
         self._held = None
@@ -539,15 +544,20 @@ class InFlightLearningFlight(OffboardFlight):
         dt = period if self._last_t is None else min(max(t - self._last_t, 0.0), 3 * period)
         self._last_t = t
         learning = self.config.learn and self.phase in ("transfer", "mission")
+        est_p = self.tel.position if self.tel.position is not None else np.asarray(pos)
         if learning and self._held is not None:
             self.rcac.advance(dt, *self._held)
             theta = self.rcac.gains()
+            if self.swing is not None:  # the horizontal gains backed off a swing
+                for line in self.swing.update(t, dt, est_p[:2] - np.asarray(pos)[:2],
+                                              self.phase == "mission"):
+                    self.event("warning", line)
+                theta[:2] *= self.swing.factor[:, None]
             why = self.supervisor.gains(t, theta)
             if why:
                 raise FlightAbort(f"supervisor: {why}")
             self.law.gains = theta
             self.learned_ticks += 1
-        est_p = self.tel.position if self.tel.position is not None else np.asarray(pos)
         est_v = self.tel.velocity if self.tel.velocity is not None else np.zeros(3)
         q = self.tel.quaternion
         # the transfer's straight line is fed forward (module docstring, "The transfer")
@@ -613,6 +623,12 @@ class InFlightLearningFlight(OffboardFlight):
             "hover_measured": self.hover_measured,
             "r_theta_scale": self.config.r_theta_scale,
             "limits": self.config.limits.as_dict(),
+            "swing": None if self.swing is None else {
+                "amplitude_m": self.swing.limits.amplitude_m,
+                "peak_m": dict(zip(SWING_AXES, self.swing.peak.tolist())),
+                "factor": dict(zip(SWING_AXES, self.swing.factor.tolist())),
+                "backoffs": [{"t_s": t, "axis": a, "amplitude_m": amp, "target": f}
+                             for t, a, amp, f in self.swing.backoffs]},
         }
 
 
@@ -652,6 +668,7 @@ class InFlightLearning:
         start: the start gains; hyperparameters: CT-RCAC's; limits: the supervisor's.
         learn: adapt (False: fly the law with the start gains only).
         measure_hover: the thrust scale from PX4's Hold (False: MPC_THR_HOVER as given).
+        swing: when the horizontal gains back off a swing (None: never).
         upload_learned: map the final gains (``mapping``, ``clamp``, the attitude loops'
             ``min_phase_margin_deg``) and upload them verified, only after a completed flight.
         flight: the flight, once made.
@@ -667,6 +684,7 @@ class InFlightLearning:
     min_phase_margin_deg: float = 45.0
     r_theta_scale: float = 1.0
     measure_hover: bool = True
+    swing: SwingLimits | None = SwingLimits()
     flight: InFlightLearningFlight | None = None
 
 
@@ -684,7 +702,8 @@ async def learning_flight(req, ap, observers, stop, display) -> InFlightLearning
         hover, hover_from = vehicle.hover_thrust_fraction, f"the profile {vehicle.name!r}"
     config = LearningConfig(lr.start, lr.hyperparameters, vehicle.mass_kg,
                             vehicle.gravity_m_s2, float(hover), lr.limits, lr.learn,
-                            vehicle.name, hover_from, lr.r_theta_scale, lr.measure_hover)
+                            vehicle.name, hover_from, lr.r_theta_scale, lr.measure_hover,
+                            lr.swing)
     flight = InFlightLearningFlight(ap, req.plan, config, observers, stop, display)
     lr.flight = flight
     then = ", then measured in PX4's Hold" if lr.measure_hover else ", --learn-hover parameter"

@@ -1,0 +1,110 @@
+"""The swing monitor of in-flight learning (rcac_companion/flight/swing_monitor.py): its
+band-pass against scipy's, its amplitude against a sine's, and when and how far it backs the
+horizontal gains off."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import sosfilt, sosfreqz
+
+from rcac_companion.errors import RcacError
+from rcac_companion.flight.swing_monitor import SwingLimits, SwingMonitor, band_pass_sos
+
+RATE = 50.0
+DT = 1.0 / RATE
+
+
+def run(monitor: SwingMonitor, north, east=None, armed=True, t0=0.0):
+    east = np.zeros_like(north) if east is None else east
+    said = []
+    for k, (n, e) in enumerate(zip(north, east)):
+        said += monitor.update(t0 + k * DT, DT, (n, e), armed)
+    return said
+
+
+def test_the_biquads_are_scipys_band_pass_sample_by_sample():
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=500)
+    m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.0))
+    got = [m._filter(0, v) for v in x]
+    assert np.allclose(got, sosfilt(m.sos, x), rtol=0, atol=1e-12)
+
+
+def test_the_band_passes_the_swing_and_not_the_helix_lag():
+    sos = band_pass_sos(RATE, (0.2, 1.5))
+    w, h = sosfreqz(sos, worN=[0.016, 0.4, 1.0], fs=RATE)
+    gain = np.abs(h)
+    assert gain[1] > 0.9 and gain[2] > 0.7  # the 0.4-Hz swing of docs/flight.md, and faster
+    assert gain[0] < 0.1  # the helix's 0.1 rad/s (0.016 Hz) lag error
+    with pytest.raises(RcacError, match="needs a setpoint rate above 3 Hz"):
+        band_pass_sos(2.0, (0.2, 1.5))
+
+
+def test_amplitude_of_a_sine_in_the_band_is_its_amplitude():
+    t = np.arange(0.0, 30.0, DT)
+    m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.0))
+    run(m, 0.3 * np.sin(2 * math.pi * 0.5 * t))
+    assert m.amplitude[0] == pytest.approx(0.3, rel=0.08) and m.amplitude[1] == 0.0
+
+
+def test_a_growing_swing_backs_its_axis_off_in_steps_to_the_floor_slewing():
+    lim = SwingLimits(amplitude_m=0.15, step=0.85, floor=0.6, hold_s=4.0, rate_per_s=0.1)
+    m = SwingMonitor(RATE, lim)
+    t = np.arange(0.0, 60.0, DT)
+    said = run(m, 0.5 * np.sin(2 * math.pi * 0.4 * t))  # east calm
+    targets = [b[3] for b in m.backoffs]
+    assert [b[1] for b in m.backoffs] == ["x"] * len(targets)
+    assert targets == pytest.approx([0.85, 0.7225, 0.614125, 0.6])  # x0.85 each, floored
+    gaps = np.diff([b[0] for b in m.backoffs])
+    assert np.all(gaps >= 4.0 - 1e-9)
+    assert m.factor[0] == pytest.approx(0.6) and m.factor[1] == 1.0
+    assert len(said) == 4 and said[0].startswith("swing ") and "on x" in said[0]
+    # the applied factor never moved faster than its slew rate
+    m2 = SwingMonitor(RATE, lim)
+    prev = 1.0
+    for k, v in enumerate(0.5 * np.sin(2 * math.pi * 0.4 * t)):
+        m2.update(k * DT, DT, (v, 0.0), True)
+        assert abs(m2.factor[0] - prev) <= 0.1 * DT + 1e-12
+        prev = m2.factor[0]
+
+
+def test_no_backoff_unarmed_below_the_amplitude_or_out_of_band():
+    t = np.arange(0.0, 40.0, DT)
+    swing = 0.5 * np.sin(2 * math.pi * 0.4 * t)
+    m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.15))
+    assert run(m, swing, armed=False) == [] and m.factor[0] == 1.0 and m.peak[0] == 0.0
+    m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.15))
+    assert run(m, 0.1 * np.sin(2 * math.pi * 0.4 * t)) == []  # 0.1 m: under 0.15
+    assert 0.08 < m.peak[0] < 0.12
+    m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.15))
+    lag = 0.5 * np.sin(0.1 * t)  # the helix's own error, 0.5 m of it: not a swing
+    assert run(m, lag) == [] and m.factor[0] == 1.0
+    m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.15))
+    decaying = 0.8 * np.exp(-t / 1.5) * np.sin(2 * math.pi * 0.4 * t)
+    run(m, decaying[:150], armed=False)  # the transfer: 3 s, not armed
+    assert m.amplitude[0] > 0.15  # still above the amplitude when the mission starts ...
+    assert run(m, decaying[150:], armed=True, t0=3.0) == []  # ... but dying out
+    m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.0))  # 0: never
+    assert run(m, swing) == [] and m.factor[0] == 1.0
+
+
+@pytest.mark.parametrize("kw, said", [
+    ({"amplitude_m": -1.0}, "must be >= 0"),
+    ({"band_hz": (1.0, 0.5)}, "is not a band"),
+    ({"step": 1.0}, "not in (0, 1)"),
+    ({"floor": 0.0}, "not in (0, 1]"),
+    ({"rate_per_s": 0.0}, "must be positive"),
+])
+def test_limits_refuse_nonsense(kw, said):
+    with pytest.raises(RcacError, match=None) as err:
+        SwingLimits(**kw)
+    assert said in str(err.value)
+
+
+def test_fly_defaults_to_the_monitors_amplitude():
+    from rcac_companion.cli.fly import DEFAULT_SWING_M
+
+    assert SwingLimits().amplitude_m == DEFAULT_SWING_M
