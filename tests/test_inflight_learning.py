@@ -383,6 +383,7 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     assert abs(learn["final_outer"][2][2] - learn["start_outer"][2][2]) < 0.3, rel
     assert 40.0 <= learn["learned_s"] <= 46.0  # the transfer, the hold, the mission
     assert learn["supervisor_breach"] is None and fixed["learning"]["max_relative_change"] == 0
+    assert learn["swing"]["backoffs"] == [], learn["swing"]  # nothing swings on the x500
     # the gains over time in the recording, the last row the final gains
     t, g = read_outer_gains(Path(doc["recording"]))
     assert len(t) >= 0.9 * 40 * 50 and np.allclose(g[-1], np.ravel(learn["final_outer"]))
@@ -411,6 +412,7 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     prov = saved.provenance
     assert prov["complete"] and prov["vehicle"]["name"] == "x500"
     assert prov["flight"] == doc["recording"] and prov["created_utc"]
+    assert prov["swing"] == {"amplitude_m": 0.1, "backoffs": 0, "factor": {"x": 1.0, "y": 1.0}}
     # uploaded (verified): what is on the vehicle is the mapping of the learned gains
     from rcac_companion.transfer.px4_mapping import gains_to_px4, with_phase_margin
 
@@ -486,13 +488,17 @@ def test_a_swing_on_an_airframe_of_more_inertia_is_backed_off_and_the_flight_com
     swing = doc["learning"]["swing"]
     assert swing["backoffs"] and min(swing["factor"].values()) < 0.9, swing
     assert min(swing["factor"].values()) >= 0.6 - 1e-9
-    assert all(b["amplitude_m"] > 0.15 for b in swing["backoffs"])
+    assert all(b["amplitude_m"] > 0.1 for b in swing["backoffs"])
     assert any(e["text"].startswith("swing ") for e in doc["events"])
     assert last_rms(Path(doc["recording"]), 10.0)["horizontal"] < 0.12
-    # the gains applied are the backed-off ones, inside the supervisor's bounds
+    # the gains applied are the backed-off ones (the adaptation's own moves are under 3 %
+    # here), inside the supervisor's bounds
     start, final = np.asarray(doc["learning"]["start_outer"]), np.asarray(
         doc["learning"]["final_outer"])
-    assert np.all(final[:2, :2] < start[:2, :2]) and doc["learning"]["supervisor_breach"] is None
+    for row, axis in enumerate(("x", "y")):
+        ratio = final[row, :2] / start[row, :2]
+        assert np.allclose(ratio, swing["factor"][axis], rtol=0.03), (axis, ratio, swing)
+    assert doc["learning"]["supervisor_breach"] is None
 
 
 def bad_hyperparameters(tmp_path) -> Path:

@@ -638,7 +638,7 @@ def learned_gains_provenance(flight: InFlightLearningFlight, result: str, record
     from rcac_companion import __version__
 
     cfg = flight.config
-    return {
+    prov = {
         "software": f"rcac-companion {__version__}",
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "method": "CT-RCAC in flight on the companion (outer loops over MAVLink), prior on "
@@ -657,6 +657,11 @@ def learned_gains_provenance(flight: InFlightLearningFlight, result: str, record
         "supervisor": cfg.limits.as_dict(),
         "supervisor_breach": flight.supervisor.breach or "",
     }
+    if flight.swing is not None:  # the x and y rows as backed off (swing_monitor)
+        sw = flight.swing
+        prov["swing"] = {"amplitude_m": sw.limits.amplitude_m, "backoffs": len(sw.backoffs),
+                         "factor": dict(zip(SWING_AXES, sw.factor.tolist()))}
+    return prov
 
 
 # ---------------------------------------------------------------- fly --learn-in-flight
