@@ -102,6 +102,7 @@ SUBSETS = {
     "learning_supervisor": ["test_inflight_learning.py"],
     "inflight_learning": ["test_inflight_learning.py"],
     "fits": ["test_identification_filters.py", "test_identification.py"],
+    "swing_monitor": ["test_swing_monitor.py"],
 }
 MODULE_OF = {
     "rcac_companion/learning/rcac.py": "rcac",
@@ -119,6 +120,7 @@ MODULE_OF = {
     "rcac_companion/flight/learning_supervisor.py": "learning_supervisor",
     "rcac_companion/flight/inflight_learning.py": "inflight_learning",
     "rcac_companion/identification/fits.py": "fits",
+    "rcac_companion/flight/swing_monitor.py": "swing_monitor",
 }
 # where the modules were before the layout by stage (issue 11), for --rev of older trees
 BEFORE_LAYOUT = {
@@ -164,6 +166,7 @@ IL = "rcac_companion/flight/inflight_learning.py"
 PR, SV = ("rcac_companion/learning/px4_ready.py",
           "rcac_companion/flight/learning_supervisor.py")
 FT = "rcac_companion/identification/fits.py"
+SW = "rcac_companion/flight/swing_monitor.py"
 
 # 20 of the 38 control defaults x 1.3 (issue 10's example set first)
 _SCALED = ("MPC_Z_P", "MC_PITCH_P", "MC_PITCHRATE_P", "MPC_THR_HOVER", "MC_YAWRATE_P",
@@ -790,6 +793,24 @@ MUTANTS: list[Mutant] = [
        ("out[..., 0] = ss - s1 * s1 / n", "out[..., 0] = ss")),
     _m("fits-04", FT, "rotation fit: the damping regressor enters as +w",
        ("out[..., 1] = -(sw - s1 * w1 / n)", "out[..., 1] = sw - s1 * w1 / n")),
+    # ------------------------------------------------------------------ flight/swing_monitor.py
+    _m("swing_monitor-01", SW, "biquad feedback with the wrong sign",
+       ("z[0] = b1 * x - a1 * y + z[1]", "z[0] = b1 * x + a1 * y + z[1]")),
+    _m("swing_monitor-02", SW, "one undamped half cycle is enough (not a full period)",
+       ("all(h[k + 1] >= lim.undamped_ratio * h[k] for k in (0, 1))",
+        "all(h[k + 1] >= lim.undamped_ratio * h[k] for k in (1,))")),
+    _m("swing_monitor-03", SW, "backs off before the mission (unarmed)",
+       ("        if not armed:\n            return []\n", "")),
+    _m("swing_monitor-04", SW, "the factor jumps to its target",
+       ("self.factor[i] += min(max(self.target[i] - self.factor[i], -step), step)",
+        "self.factor[i] = self.target[i]")),
+    _m("swing_monitor-05", SW, "no floor",
+       ("self.target[i] = max(self.target[i] * lim.step, lim.floor)",
+        "self.target[i] = self.target[i] * lim.step")),
+    _m("swing_monitor-06", SW, "no hold between back-offs",
+       ("and t_s - self._last_backoff[i] >= lim.hold_s", "")),
+    _m("swing_monitor-07", SW, "a decaying swing counts as undamped (ratio test dropped)",
+       ("peak > lim.amplitude_m and undamped", "peak > lim.amplitude_m")),
 ]
 
 

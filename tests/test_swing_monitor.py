@@ -108,3 +108,14 @@ def test_fly_defaults_to_the_monitors_amplitude():
     from rcac_companion.cli.fly import DEFAULT_SWING_M
 
     assert SwingLimits().amplitude_m == DEFAULT_SWING_M
+
+
+def test_it_takes_a_full_period_not_dying_out():
+    """Half-cycle peaks 0.5, 0.2, 0.19 m: the last is 0.95 of the one before, but that one
+    was 0.4 of its predecessor (a transient still dying out); one more of 0.19 m makes a
+    full period without decay."""
+    m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.1, undamped_ratio=0.85))
+    said = [m._half_cycle(0, "x", peak, 10.0 + k, True) for k, peak in
+            enumerate((0.5, 0.2, 0.19))]
+    assert said == [[], [], []] and m.target[0] == 1.0
+    assert m._half_cycle(0, "x", 0.19, 13.0, True) and m.target[0] == 0.85
