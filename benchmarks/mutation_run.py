@@ -778,6 +778,11 @@ MUTANTS: list[Mutant] = [
     _m("inflight_learning-08", IL, "the flight's prior centred on zero, not on the start gains",
        ('np.linalg.solve(np.diag(rt) + lp["info"], rt * self.theta0[i] - lp["beta"])',
         'np.linalg.solve(np.diag(rt) + lp["info"], -lp["beta"])')),
+    _m("inflight_learning-10", IL, "the swing factor not applied to the gains",
+       ("                theta[:2] *= self.swing.factor[:, None]\n", "")),
+    _m("inflight_learning-11", IL, "the swing monitor armed in the transfer too",
+       ("                                              self.phase == \"mission\"):",
+        "                                              True):")),
     _m("inflight_learning-09", IL, "the retrospective cost without the applied input u_f",
        ("lp[\"beta\"] += w * (f0[:3] * (z[i] - f0[3]) + 4.0 * fm[:3] * (z[i] - fm[3])\n"
         "                               + f1[:3] * (z[i] - f1[3]))",
@@ -799,8 +804,8 @@ MUTANTS: list[Mutant] = [
     _m("swing_monitor-02", SW, "one undamped half cycle is enough (not a full period)",
        ("all(h[k + 1] >= lim.undamped_ratio * h[k] for k in (0, 1))",
         "all(h[k + 1] >= lim.undamped_ratio * h[k] for k in (1,))")),
-    _m("swing_monitor-03", SW, "backs off before the mission (unarmed)",
-       ("        if not armed:\n            return []\n", "")),
+    _m("swing_monitor-03", SW, "half cycles begun before the mission count",
+       ("                if self._began_armed[i]:", "                if True:")),
     _m("swing_monitor-04", SW, "the factor jumps to its target",
        ("self.factor[i] += min(max(self.target[i] - self.factor[i], -step), step)",
         "self.factor[i] = self.target[i]")),
@@ -811,6 +816,8 @@ MUTANTS: list[Mutant] = [
        ("and t_s - self._last_backoff[i] >= lim.hold_s", "")),
     _m("swing_monitor-07", SW, "a decaying swing counts as undamped (ratio test dropped)",
        ("peak > lim.amplitude_m and undamped", "peak > lim.amplitude_m")),
+    _m("swing_monitor-08", SW, "a transient after a quiet spell counts (size of the two before)",
+       ("min(h[:2]) > 0.5 * lim.amplitude_m\n                    and ", "")),
 ]
 
 

@@ -332,6 +332,48 @@ def test_learn_hover_parameter_keeps_mpc_thr_hover_and_measures_nothing(tmp_path
             assert said == [], said
 
 
+def test_the_flight_multiplies_x_and_y_by_the_swing_factor_before_the_supervisor_sees_them():
+    """``_send`` on a stub autopilot: CT-RCAC's gains, x row times the monitor's factor, y and
+    z as they are, are what the supervisor checks and the law flies; the monitor is armed
+    in the mission only, and absent with ``--no-adapt``."""
+    from types import SimpleNamespace
+
+    from rcac_companion.flight.inflight_learning import InFlightLearningFlight, LearningConfig
+    from rcac_companion.flight.offboard_flight import FlightPlan
+    from rcac_companion.flight.swing_monitor import SwingLimits
+    from rcac_companion.missions import load_mission
+
+    sent = []
+    ap = SimpleNamespace(offboard=SimpleNamespace(set_attitude=sent.append))
+    start = start_gains("baseline", X500)
+    hp = load_hyperparameters("default")
+    config = LearningConfig(start, hp, X500.mass_kg, X500.gravity_m_s2, 0.6,
+                            swing=SwingLimits())
+    flight = InFlightLearningFlight(ap, FlightPlan(load_mission("helix")), config)
+    flight.tel.position, flight.tel.velocity = np.array([0.1, -0.2, -2.0]), np.zeros(3)
+    checked, armed = [], []
+    flight.supervisor.gains = lambda t, theta: checked.append(theta.copy())
+    flight.supervisor.tick = lambda *a: None  # this stub streams no estimates
+    update = flight.swing.update
+    flight.swing.update = lambda t, dt, e, a: armed.append(a) or update(t, dt, e, a)
+    flight.swing.factor[:] = flight.swing.target[:] = (0.8, 1.0)
+    ref = np.array([0.0, 0.0, -2.0])
+    for phase in ("transfer", "transfer", "transfer", "mission", "mission"):
+        flight.phase = phase
+        flight._send(ref, np.zeros(3), 0.0)
+    rcac = flight.rcac.gains()
+    assert np.allclose(flight.law.gains[0], 0.8 * rcac[0])
+    assert np.allclose(flight.law.gains[1:], rcac[1:])
+    assert np.allclose(checked[-1], flight.law.gains) and len(sent) == 5
+    # the first tick primes the stream, the second holds the first signals: then learning,
+    # the monitor armed in the mission only
+    assert armed == [False, True, True]
+    fixed = InFlightLearningFlight(ap, FlightPlan(load_mission("helix")),
+                                   LearningConfig(start, hp, X500.mass_kg, X500.gravity_m_s2,
+                                                  0.6, learn=False, swing=SwingLimits()))
+    assert fixed.swing is None
+
+
 # ---------------------------------------------------------------- flights
 def fly(args, tmp_path, timeout=240):
     """``rcac-companion fly ... --json`` in its own process: (code, summary, stderr)."""

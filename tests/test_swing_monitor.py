@@ -50,8 +50,8 @@ def test_amplitude_of_a_sine_in_the_band_is_its_amplitude():
     assert m.amplitude[0] == pytest.approx(0.3, rel=0.08) and m.amplitude[1] == 0.0
 
 
-def test_a_growing_swing_backs_its_axis_off_in_steps_to_the_floor_slewing():
-    lim = SwingLimits(amplitude_m=0.15, step=0.85, floor=0.6, hold_s=4.0, rate_per_s=0.1)
+def test_a_lasting_swing_backs_its_axis_off_in_steps_to_the_floor_slewing():
+    lim = SwingLimits(amplitude_m=0.15, step=0.85, floor=0.6, hold_s=4.0, rate_per_s=0.05)
     m = SwingMonitor(RATE, lim)
     t = np.arange(0.0, 60.0, DT)
     said = run(m, 0.5 * np.sin(2 * math.pi * 0.4 * t))  # east calm
@@ -67,7 +67,7 @@ def test_a_growing_swing_backs_its_axis_off_in_steps_to_the_floor_slewing():
     prev = 1.0
     for k, v in enumerate(0.5 * np.sin(2 * math.pi * 0.4 * t)):
         m2.update(k * DT, DT, (v, 0.0), True)
-        assert abs(m2.factor[0] - prev) <= 0.1 * DT + 1e-12
+        assert abs(m2.factor[0] - prev) <= 0.05 * DT + 1e-12
         prev = m2.factor[0]
 
 
@@ -83,25 +83,68 @@ def test_no_backoff_unarmed_below_the_amplitude_or_out_of_band():
     lag = 0.5 * np.sin(0.1 * t)  # the helix's own error, 0.5 m of it: not a swing
     assert run(m, lag) == [] and m.factor[0] == 1.0
     m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.15))
-    decaying = 0.8 * np.exp(-t / 1.5) * np.sin(2 * math.pi * 0.4 * t)
+    decaying = 0.8 * np.exp(-t / 3.0) * np.sin(2 * math.pi * 0.4 * t)  # 0.66 a half cycle
     run(m, decaying[:150], armed=False)  # the transfer: 3 s, not armed
-    assert m.amplitude[0] > 0.15  # still above the amplitude when the mission starts ...
-    assert run(m, decaying[150:], armed=True, t0=3.0) == []  # ... but dying out
+    assert run(m, decaying[150:], armed=True, t0=3.0) == []  # dying out
+    assert m.peak[0] > 0.15  # though it peaked above the amplitude in the mission
     m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.0))  # 0: never
     assert run(m, swing) == [] and m.factor[0] == 1.0
 
 
 @pytest.mark.parametrize("kw, said", [
     ({"amplitude_m": -1.0}, "must be >= 0"),
+    ({"amplitude_m": math.nan}, "must be >= 0"),
     ({"band_hz": (1.0, 0.5)}, "is not a band"),
     ({"step": 1.0}, "not in (0, 1)"),
     ({"floor": 0.0}, "not in (0, 1]"),
+    ({"undamped_ratio": 0.0}, "must be > 0"),
+    ({"hold_s": -1.0}, "must be positive"),
     ({"rate_per_s": 0.0}, "must be positive"),
 ])
 def test_limits_refuse_nonsense(kw, said):
-    with pytest.raises(RcacError, match=None) as err:
+    with pytest.raises(RcacError) as err:
         SwingLimits(**kw)
     assert said in str(err.value)
+
+
+def with_noise(signal, seed=1, sigma_m=0.002):
+    return signal + np.random.default_rng(seed).normal(0.0, sigma_m, signal.shape)
+
+
+@pytest.mark.parametrize("name", ["step", "decay", "damped 0.3", "damped 0.5"])
+def test_a_step_a_decay_or_a_damped_transient_after_a_quiet_spell_is_not_a_swing(name):
+    """2 mm of position noise for 10 s, then an estimator's reset (a 0.3-m step), a 0.4-m
+    exponential decay, or a 0.4-Hz oscillation of 0.5 m with damping ratio 0.3 or 0.5: the
+    noise's half cycles (1 mm) pass the ratio test, the transient's first peak passes the
+    amplitude, and neither is a swing (the review of this module fed these four)."""
+    t = np.arange(0.0, 30.0, DT)
+    after = np.clip(t - 10.0, 0.0, None)
+    on = t >= 10.0
+    wn = 2 * math.pi * 0.4
+    if name == "step":
+        x = 0.3 * on
+    elif name == "decay":
+        x = 0.4 * on * np.exp(-after / 1.0)
+    else:
+        zeta = float(name.split()[1])
+        wd = wn * math.sqrt(1 - zeta * zeta)
+        x = 0.5 * on * np.exp(-zeta * wn * after) * np.sin(wd * after)
+    m = SwingMonitor(RATE, SwingLimits())
+    assert run(m, with_noise(x)) == [] and m.factor[0] == 1.0, m.half_cycles
+    assert m.peak[0] > 0.1  # it was seen, and was larger than the amplitude
+
+
+def test_a_lasting_swing_in_noise_is_caught_and_the_transfer_does_not_count():
+    """The transfer's half cycles (unarmed) neither back off nor start the mission's history:
+    a swing of 0.3 m through the switch needs three half cycles of the mission itself."""
+    t = np.arange(0.0, 20.0, DT)
+    x = with_noise(0.3 * np.sin(2 * math.pi * 0.4 * t))
+    m = SwingMonitor(RATE, SwingLimits())
+    switch = int(5.0 * RATE)
+    assert run(m, x[:switch], armed=False) == [] and m.half_cycles[0] == []
+    said = run(m, x[switch:], armed=True, t0=5.0)
+    assert said and m.backoffs[0][0] > 5.0 + 3 * 1.25 - 0.2, m.backoffs  # 3 half cycles in
+    assert m.backoffs[0][1] == "x" and m.backoffs[0][3] == pytest.approx(0.85)
 
 
 def test_fly_defaults_to_the_monitors_amplitude():
@@ -115,7 +158,6 @@ def test_it_takes_a_full_period_not_dying_out():
     was 0.4 of its predecessor (a transient still dying out); one more of 0.19 m makes a
     full period without decay."""
     m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.1, undamped_ratio=0.85))
-    said = [m._half_cycle(0, "x", peak, 10.0 + k, True) for k, peak in
-            enumerate((0.5, 0.2, 0.19))]
+    said = [m._half_cycle(0, "x", peak, 10.0 + k) for k, peak in enumerate((0.5, 0.2, 0.19))]
     assert said == [[], [], []] and m.target[0] == 1.0
-    assert m._half_cycle(0, "x", 0.19, 13.0, True) and m.target[0] == 0.85
+    assert m._half_cycle(0, "x", 0.19, 13.0) and m.target[0] == 0.85

@@ -164,7 +164,7 @@ def add_learning_arguments(fly: argparse.ArgumentParser) -> None:
                    help="the law's thrust scale: hold (measured in PX4's Hold after the "
                    "take-off, MPC_THR_HOVER if that fails; default) or parameter "
                    "(MPC_THR_HOVER as the vehicle has it)")
-    g.add_argument("--learn-swing", type=float, default=DEFAULT_SWING_M, metavar="M",
+    g.add_argument("--learn-swing", type=float, default=None, metavar="M",
                    help="back an axis' horizontal outer gains off (x0.85 each time, to x0.6 "
                    "at most) when its tracking error swings at 0.2-1.5 Hz, this far and not "
                    f"dying out, during the mission; 0: never (default {DEFAULT_SWING_M:g} m)")
@@ -184,7 +184,7 @@ def learning_request(args: argparse.Namespace, vehicle, source):
     if not args.learn_in_flight:
         given = [o for o in opts if getattr(args, o)]
         given += ["learn_hover"] if args.learn_hover != "hold" else []
-        given += ["learn_swing"] if args.learn_swing != DEFAULT_SWING_M else []
+        given += ["learn_swing"] if args.learn_swing is not None else []
         if given:
             raise RcacError(f"--{given[0].replace('_', '-')} needs --learn-in-flight")
         return None
@@ -205,14 +205,19 @@ def learning_request(args: argparse.Namespace, vehicle, source):
                               max_estimate_age_s=args.learn_watchdog,
                               max_error_m=args.learn_max_error,
                               max_tilt_deg=min(args.learn_max_tilt, 89.0))
+    amplitude = DEFAULT_SWING_M if args.learn_swing is None else args.learn_swing
+    swing = SwingLimits(amplitude_m=amplitude) if amplitude != 0 else None
+    if swing is not None and not args.rate > 2.0 * swing.band_hz[1]:
+        raise RcacError(f"--rate {args.rate:g} Hz: the swing monitor's band (up to "
+                        f"{swing.band_hz[1]:g} Hz) needs a setpoint rate above "
+                        f"{2.0 * swing.band_hz[1]:g} Hz (or --learn-swing 0)")
     return InFlightLearning(start, load_hyperparameters(args.learn_hyperparameters), limits,
                             learn=not args.no_adapt, upload_learned=args.upload_learned,
                             mapping=args.mapping, clamp=args.clamp,
                             min_phase_margin_deg=args.min_phase_margin,
                             r_theta_scale=args.learn_r_theta_scale,
                             measure_hover=args.learn_hover == "hold",
-                            swing=SwingLimits(amplitude_m=args.learn_swing)
-                            if args.learn_swing != 0 else None)
+                            swing=swing)
 
 
 def cmd_fly(args: argparse.Namespace) -> int:

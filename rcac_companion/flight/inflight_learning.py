@@ -417,6 +417,11 @@ class LearningConfig:
         limits: the supervisor's.
         learn: adapt the gains (False: fly the law with the start gains, for comparison).
         vehicle_name: for the gains file's provenance.
+        hover_from: where ``hover`` came from (said in the report and provenance).
+        r_theta_scale: R_theta of the flight = this x the hyperparameters'.
+        measure_hover: the thrust scale from PX4's Hold after the take-off (False: ``hover``).
+        swing: the swing monitor's limits (:mod:`rcac_companion.flight.swing_monitor`;
+            None: no monitor). It runs only while learning.
     """
 
     start: StartGains

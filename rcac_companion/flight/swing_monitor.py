@@ -6,8 +6,10 @@ loop is slower than the one the gains were learned for (an inertia the profile d
 PX4's attitude gains mapped for another airframe) the outer loop closed over MAVLink loses
 phase and swings, with a growing amplitude, at about 0.4 Hz (docs/flight.md). What steadies it
 is less outer gain, which the adaptation, whose cost sees only the error, does not choose.
-This monitor does, in the way ArduPilot's slew-rate limiter (``ATC_RAT_*_SMAX``) lowers a
-rate loop's gains when its output oscillates: per horizontal axis (north, east),
+This monitor does, much as ArduPilot's slew-rate limiter (``ATC_RAT_*_SMAX``) lowers a
+rate loop's gains while its output oscillates, except that here a back-off is kept for the
+rest of the flight (the swing comes from the airframe, not from a passing gust): per
+horizontal axis (north, east),
 
 - the tracking error [m] is band-passed around the outer loop's crossover
   (``SwingLimits.band_hz``, a 2nd-order Butterworth band-pass designed with
@@ -18,13 +20,24 @@ rate loop's gains when its output oscillates: per horizontal axis (north, east),
   that dies out (what is left of the transfer to the mission's start at its first seconds:
   ratios 0.5-0.6 on the x500) shrinks from one half cycle to the next; a loop without
   margin keeps or grows its swing (inertia x1.3: 1.03-1.1 a half cycle at 0.37 Hz);
-- when, during the mission, a half cycle peaks above ``amplitude_m`` and it and the one
-  before it each are at least ``undamped_ratio`` of the one before them (a full period
-  damped by less than ``undamped_ratio`` allows: 0.85 is a damping ratio of 5 %), the axis'
+- only half cycles that began in the mission count (the transfer's are dropped, and
+  so is the history before them);
+- when a half cycle peaks above ``amplitude_m``, the two before it peaked above half of
+  that, and it and the one before it each are at least ``undamped_ratio`` of the one before
+  them (a full period damped by less than that: 0.85 is a damping ratio of 5 %; a step, an
+  estimator's reset or a damped transient after a quiet spell is not a swing), the axis'
   three outer gains are multiplied by ``step`` (its target), at most once per ``hold_s``
   (a swing must have time to decay), never below ``floor`` of the gains the adaptation
-  gives; the applied factor slews to its target at ``rate_per_s`` so that no gain jumps
-  (the supervisor bounds every gain's rate).
+  gives. The applied factor slews to its target at ``rate_per_s``, so that no gain jumps.
+
+Scaling an axis' k_p1, k_p2 and k_i by f keeps the shape of its loop and lowers its
+crossover by about f; its position stiffness (k_p1 k_p2) and integral action (k_p1 k_i) fall
+by about f^2. Against the supervisor (:mod:`rcac_companion.flight.learning_supervisor`,
+default limits): the slew moves a gain at ``rate_per_s`` x the gain, 0.05/s, a fifth of the
+gain-rate bound (25 % of the start a second) for a gain at its start, the rest left to the
+adaptation; and the floor (0.6) keeps a gain at its start inside the gain bound (50 %), with
+17 % of its start left for the adaptation's own moves down. Past either, the supervisor
+ends the flight: Hold, land.
 
 Pure: no I/O and no clock of its own; the flight calls :meth:`SwingMonitor.update` every
 setpoint tick with the flight time and the error, and multiplies the axis' gains by
@@ -54,7 +67,7 @@ class SwingLimits:
         undamped_ratio: the least ratio of a half cycle's peak to the one before that counts
             as not dying out.
         step: each back-off multiplies the axis' target factor by this (0 < step < 1).
-        floor: the lowest factor (the supervisor's gain bound is 50 % of the start).
+        floor: the lowest factor (of the gains the adaptation gives; module docstring).
         hold_s: flight time between two back-offs of one axis [s].
         rate_per_s: the applied factor's slew to its target [1/s].
     """
@@ -65,7 +78,7 @@ class SwingLimits:
     step: float = 0.85
     floor: float = 0.6
     hold_s: float = 4.0
-    rate_per_s: float = 0.1
+    rate_per_s: float = 0.05
 
     def __post_init__(self) -> None:
         lo, hi = self.band_hz
@@ -75,7 +88,8 @@ class SwingLimits:
             (0.0 < lo < hi, f"swing band {lo:g}-{hi:g} Hz is not a band"),
             (0.0 < self.step < 1.0, f"swing back-off step {self.step:g} not in (0, 1)"),
             (0.0 < self.floor <= 1.0, f"swing floor {self.floor:g} not in (0, 1]"),
-            (0.0 < self.undamped_ratio, f"swing ratio {self.undamped_ratio:g} must be > 0"),
+            (0.0 < self.undamped_ratio,
+             f"swing ratio {self.undamped_ratio:g} must be > 0"),
             (self.hold_s >= 0.0 and self.rate_per_s > 0.0,
              "swing hold and rate must be positive"),
         ]
@@ -109,6 +123,7 @@ class SwingMonitor:
         self._state = np.zeros((len(AXES), self.sos.shape[0], 2))  # transposed direct form II
         self._sign = np.zeros(len(AXES))  # of the band-passed error in the running half cycle
         self._running = np.zeros(len(AXES))  # its peak so far [m]
+        self._began_armed = np.zeros(len(AXES), dtype=bool)  # the running half cycle's start
         self.half_cycles: list[list[float]] = [[] for _ in AXES]  # the last three peaks [m]
         self.target = np.ones(len(AXES))
         self.factor = np.ones(len(AXES))
@@ -139,22 +154,26 @@ class SwingMonitor:
             y = self._filter(i, float(error_m[i]))
             sign = math.copysign(1.0, y) if y != 0.0 else self._sign[i]
             if sign != self._sign[i] and self._sign[i] != 0.0:  # a half cycle ended
-                said += self._half_cycle(i, axis, float(self._running[i]), t_s, armed)
+                if self._began_armed[i]:
+                    said += self._half_cycle(i, axis, float(self._running[i]), t_s)
+                else:
+                    self.half_cycles[i].clear()
                 self._running[i] = 0.0
+                self._began_armed[i] = armed
             self._sign[i] = sign
             self._running[i] = max(self._running[i], abs(y))
             step = lim.rate_per_s * max(dt_s, 0.0)
             self.factor[i] += min(max(self.target[i] - self.factor[i], -step), step)
         return said
 
-    def _half_cycle(self, i: int, axis: str, peak: float, t_s: float, armed: bool) -> list[str]:
+    def _half_cycle(self, i: int, axis: str, peak: float, t_s: float) -> list[str]:
+        """A half cycle that began armed ended at ``t_s`` with ``peak`` [m]."""
         lim, h = self.limits, self.half_cycles[i]
         h.append(peak)
         del h[:-3]
-        if not armed:
-            return []
         self.peak[i] = max(self.peak[i], peak)
-        undamped = len(h) == 3 and all(h[k + 1] >= lim.undamped_ratio * h[k] for k in (0, 1))
+        undamped = (len(h) == 3 and min(h[:2]) > 0.5 * lim.amplitude_m
+                    and all(h[k + 1] >= lim.undamped_ratio * h[k] for k in (0, 1)))
         if not (lim.amplitude_m > 0.0 and peak > lim.amplitude_m and undamped
                 and t_s - self._last_backoff[i] >= lim.hold_s and self.target[i] > lim.floor):
             return []
