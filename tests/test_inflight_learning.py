@@ -660,6 +660,8 @@ def test_a_link_drop_mid_learning_saves_partial_gains_and_uploads_nothing(x500_g
     (["--learn-hover", "parameter"], "--learn-hover needs --learn-in-flight"),
     (["--learn-swing", "0"], "--learn-swing needs --learn-in-flight"),
     (["--learn-in-flight", "--learn-swing", "-1"], "swing amplitude -1 m must be >= 0"),
+    (["--learn-in-flight", "--rate", "2"], "needs a setpoint rate above 3 Hz"),
+    (["--learn-swing", "0.1"], "--learn-swing needs --learn-in-flight"),
     (["--learn-in-flight", "--upload-learned", "--restore-after"], "contradict each other"),
     (["--learn-in-flight", "--upload-learned", "--no-adapt"], "nothing is learned"),
     (["--learn-in-flight", "--start-gains", "PAPER"], "learned for the vehicle 'paper'"),
