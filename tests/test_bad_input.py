@@ -329,6 +329,26 @@ def test_covariance_reading_with_r_theta_is_refused_naming_the_keys(tmp_path, lo
     assert not out.exists()
 
 
+def test_made_for_px4_ready_travels_with_a_renamed_copy_and_nonsense_is_refused(tmp_path,
+                                                                                 logs_tmp,
+                                                                                 capsys):
+    """A user's copy of the px4-ready preset under another name still says, when it
+    diverges without the projection, what its weights rely on; an unknown ``made_for`` is
+    one line naming it."""
+    mine = edited_preset(tmp_path, "px4-ready", 'name = "px4-ready"', 'name = "mine"')
+    assert load_hyperparameters(str(mine)).made_for == "px4-ready"
+    assert load_hyperparameters(str(mine)).as_dict()["made_for"] == "px4-ready"
+    assert "made_for" not in load_hyperparameters("default").as_dict()
+    out = tmp_path / "g.toml"
+    err = one_line_error(capsys, main(["learn", "--hyperparameters", str(mine), "--out",
+                                       str(out), "--no-plots"]), 1)
+    assert "diverged" in err and "'mine' are made for learn --px4-ready" in err
+    assert not out.exists()
+    bad = edited_preset(tmp_path, "px4-ready", 'made_for = "px4-ready"', 'made_for = "rotorpy"')
+    with pytest.raises(HyperparameterError, match=r"made_for: 'rotorpy' is not one of"):
+        load_hyperparameters(str(bad))
+
+
 def test_covariance_reading_with_p0_still_loads():
     hp = load_hyperparameters("paper-literal")
     assert hp.p0_reading == "covariance" and hp.loops["z"].r_theta == (1e-5,) * 3

@@ -81,7 +81,7 @@ def bad_filter_file(tmp_path):
     (["--duration", "1e9"], "at most 3600 s"),
     (["--hyperparameters", "{badfilter}"], "not strictly proper"),
     (["--hyperparameters", "paper-literal"], "learning run diverged at t = 0.0"),
-    (["--hyperparameters", "px4-ready"], "the px4-ready preset is made for learn --px4-ready"),
+    (["--hyperparameters", "px4-ready"], "'px4-ready' are made for learn --px4-ready"),
     (["--hyperparameters", "nonsense"], "unknown hyperparameters 'nonsense'"),
     (["--vehicle", "blimp"], "unknown vehicle 'blimp'"),
 ])

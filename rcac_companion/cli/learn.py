@@ -144,9 +144,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
                                      progress=advance, integrator=args.integrator, plant=plant,
                                      feasible=feasible)
     except DivergedError as exc:
-        if feasible is None and hp.name == "px4-ready":  # its light R_theta lean on the projection
-            raise DivergedError(f"{exc} (the px4-ready preset is made for learn --px4-ready "
-                                "--vehicle V: its weights rely on that projection)") from None
+        if feasible is None and hp.made_for == "px4-ready":
+            raise DivergedError(f"{exc} (hyperparameters {hp.name!r} are made for learn "
+                                "--px4-ready --vehicle V: their weights rely on that "
+                                "projection)") from None
         raise
     compute_s = time.perf_counter() - started
 

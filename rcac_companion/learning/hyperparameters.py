@@ -103,6 +103,8 @@ class Hyperparameters:
         loops: per-loop settings keyed by loop name (x, y, z, roll, pitch, yaw).
         controller: options of the P-PI law.
         setup: the learning run's start and RCAC reading (``[setup]``).
+        made_for: the learning these weights rely on ("px4-ready": `learn --px4-ready`'s
+            projection; "" for any run).
     """
 
     name: str
@@ -112,6 +114,7 @@ class Hyperparameters:
     loops: dict[str, LoopHyperparameters]
     controller: ControllerOptions
     setup: LearningSetup = LearningSetup()
+    made_for: str = ""
 
     def as_dict(self) -> dict:
         """Plain data, with R_theta resolved, for a gains file's provenance."""
@@ -125,6 +128,8 @@ class Hyperparameters:
         }
         if not self.setup.is_default:  # gains files of the default run read as before
             d["setup"] = self.setup.as_dict()
+        if self.made_for:
+            d["made_for"] = self.made_for
         return d
 
 
@@ -257,6 +262,7 @@ def load_hyperparameters(name_or_path: str) -> Hyperparameters:
     name = top.string("name", path.stem)
     description = top.string("description", "")
     p0_reading = top.string("p0_reading", "r_theta", choices=P0_READINGS)
+    made_for = top.string("made_for", "", choices=("", "px4-ready"))
     loops_f = top.table_of("loops", REQUIRED)
     controller = _read_controller(top.table_of("controller"))
     setup = _read_setup(top.table_of("setup"))
@@ -265,7 +271,8 @@ def load_hyperparameters(name_or_path: str) -> Hyperparameters:
     for loop in LOOPS:
         loops[loop] = _read_loop(loops_f.table_of(loop, REQUIRED), p0_reading)
     loops_f.finish()
-    return Hyperparameters(name, source, description, p0_reading, loops, controller, setup)
+    return Hyperparameters(name, source, description, p0_reading, loops, controller, setup,
+                           made_for)
 
 
 def filter_arrays(hp: Hyperparameters) -> tuple[np.ndarray, ...]:
