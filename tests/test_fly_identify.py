@@ -26,6 +26,7 @@ from rcac_companion.flight.identification_flight import (
     tilt_deg,
     train,
 )
+from sim_helpers import wait_until
 
 
 # ---------------------------------------------------------------- the schedule
@@ -362,9 +363,9 @@ def test_ctrl_c_mid_excitation_lands_and_puts_the_streams_back(tmp_path):
     with running_vehicle(speed_factor=SPEED, boot_s=0.5) as v:
         before = _vehicle_side(v)
         proc = _fly_identify(["--connect", api_url(v)], tmp_path, popen=True)
-        assert _wait(lambda: v.commander.s.mode is Mode.OFFBOARD, 120.0)
+        assert wait_until(lambda: v.commander.s.mode is Mode.OFFBOARD, 120.0)
         t = v.time_s
-        assert _wait(lambda: v.time_s > t + 6.0, 60.0)  # into the roll window
+        assert wait_until(lambda: v.time_s > t + 6.0, 60.0)  # into the roll window
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=180)
         assert wait_landed(v)
@@ -377,19 +378,8 @@ def test_ctrl_c_mid_excitation_lands_and_puts_the_streams_back(tmp_path):
     _assert_left_safe(side, before)
 
 
-def _wait(cond, timeout_s: float) -> bool:
-    import time
-
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def wait_landed(v) -> bool:
-    return _wait(lambda: v.commander.s.landed and not v.commander.s.armed, 30.0)
+    return wait_until(lambda: v.commander.s.landed and not v.commander.s.armed, 30.0)
 
 
 @pytest.mark.parametrize("args, message", [
