@@ -62,6 +62,9 @@ def test_a_lasting_swing_backs_its_axis_off_in_steps_to_the_floor_slewing():
     assert np.all(gaps >= 4.0 - 1e-9)
     assert m.factor[0] == pytest.approx(0.6) and m.factor[1] == 1.0
     assert len(said) == 4 and said[0].startswith("swing ") and "on x" in said[0]
+    summary = m.summary()
+    assert summary["factor"] == {"x": pytest.approx(0.6), "y": 1.0}
+    assert [b["target"] for b in summary["backoffs"]] == pytest.approx(targets)
     # the applied factor never moved faster than its slew rate
     m2 = SwingMonitor(RATE, lim)
     prev = 1.0

@@ -87,7 +87,6 @@ from rcac_companion.errors import RcacError
 from rcac_companion.flight.identification_flight import euler_to_quaternion, tilt_deg
 from rcac_companion.flight.learning_supervisor import Supervisor, SupervisorLimits
 from rcac_companion.flight.offboard_flight import FlightAbort, FlightPlan, OffboardFlight
-from rcac_companion.flight.swing_monitor import AXES as SWING_AXES
 from rcac_companion.flight.swing_monitor import SwingLimits, SwingMonitor
 from rcac_companion.learning.controller import ControllerOptions, force_to_attitude, ppi_loop
 from rcac_companion.learning.rcac import realize_filter
@@ -628,12 +627,7 @@ class InFlightLearningFlight(OffboardFlight):
             "hover_measured": self.hover_measured,
             "r_theta_scale": self.config.r_theta_scale,
             "limits": self.config.limits.as_dict(),
-            "swing": None if self.swing is None else {
-                "amplitude_m": self.swing.limits.amplitude_m,
-                "peak_m": dict(zip(SWING_AXES, self.swing.peak.tolist())),
-                "factor": dict(zip(SWING_AXES, self.swing.factor.tolist())),
-                "backoffs": [{"t_s": t, "axis": a, "amplitude_m": amp, "target": f}
-                             for t, a, amp, f in self.swing.backoffs]},
+            "swing": None if self.swing is None else self.swing.summary(),
         }
 
 
@@ -663,9 +657,9 @@ def learned_gains_provenance(flight: InFlightLearningFlight, result: str, record
         "supervisor_breach": flight.supervisor.breach or "",
     }
     if flight.swing is not None:  # the x and y rows as backed off (swing_monitor)
-        sw = flight.swing
-        prov["swing"] = {"amplitude_m": sw.limits.amplitude_m, "backoffs": len(sw.backoffs),
-                         "factor": dict(zip(SWING_AXES, sw.factor.tolist()))}
+        sw = flight.swing.summary()
+        prov["swing"] = {"amplitude_m": sw["amplitude_m"], "backoffs": len(sw["backoffs"]),
+                         "factor": sw["factor"]}
     return prov
 
 

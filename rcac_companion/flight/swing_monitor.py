@@ -131,6 +131,15 @@ class SwingMonitor:
         self.backoffs: list[tuple[float, str, float, float]] = []  # (t, axis, amplitude, target)
         self.peak = np.zeros(len(AXES))  # the largest half cycle while armed [m]
 
+    def summary(self) -> dict:
+        """Plain data: the amplitude, the largest half cycle and the factor per axis, and
+        every back-off (flight time [s], axis, half-cycle peak [m], new target)."""
+        return {"amplitude_m": self.limits.amplitude_m,
+                "peak_m": dict(zip(AXES, self.peak.tolist())),
+                "factor": dict(zip(AXES, self.factor.tolist())),
+                "backoffs": [{"t_s": t, "axis": a, "amplitude_m": amp, "target": f}
+                             for t, a, amp, f in self.backoffs]}
+
     @property
     def amplitude(self) -> np.ndarray:
         """The last whole half cycle's peak per axis [m] (0 before the first)."""
