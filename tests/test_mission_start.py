@@ -22,6 +22,9 @@ from test_records_ulog import ULogWriter
 
 from rcac_companion.cli import main
 from rcac_companion.missions import builtin_mission_path, load_mission
+from rcac_companion.records.mcap_format import SETPOINT_COLUMNS
+from rcac_companion.records.mcap_reader import sample_columns
+from rcac_companion.records.mcap_scan import scan_mcap
 from rcac_companion.records.read_log import read_flight_log
 from rcac_companion.transfer.real_flights import FIT_TOLERANCE_M, find_mission_start
 
@@ -436,11 +439,26 @@ def recording_as_ulog(src: Path, dst: Path) -> None:
     w.write(dst, dict(log.parameters))
 
 
+def first_setpoint_off_the_start(recording: Path, start_s: float) -> float:
+    """Time [s] of the first setpoint ``fly`` sent (the recording's own times) from
+    ``start_s`` on that differs from the last one before it: the helix's second (its first,
+    r(0), is where it held), a waypoint mission's first (the step)."""
+    keys = tuple(k for k, _ in SETPOINT_COLUMNS)
+    sp = sample_columns(scan_mcap(recording, {"/samples/setpoint"}), "/samples/setpoint", keys)
+    t, xyz = sp["t_s"], np.column_stack((sp["x_m"], sp["y_m"], sp["z_m"]))
+    i = int(np.searchsorted(t, start_s - 0.005))  # stamps are vehicle time, within ms
+    moved = np.flatnonzero(np.linalg.norm(xyz[i:] - xyz[max(i - 1, 0)], axis=1) > 1e-4)
+    assert i > 0 and moved.size, f"{recording}: no setpoint moved after {start_s:.3f} s"
+    return float(t[i + moved[0]])
+
+
 @pytest.mark.slow
 def test_the_apps_own_flights_as_ulogs_are_fitted_where_fly_started_them(flown, tmp_path):
     """The same flights without what the recording carries: each starts where fly started
     it (within a setpoint period: fly holds a waypoint mission at its origin and flies the
-    step, so the step marks the start)."""
+    step, so the step marks the start), or where its setpoints show it started when the
+    busy machine held back the mission's second setpoint (at 10x, 10 ms of wall time is a
+    0.1-s hold in flight time, and the setpoints are all a fit sees)."""
     for name in ("waypoint", "helix"):
         src = Path(flown[name]["recording"])
         recorded = find_mission_start(read_flight_log(src))
@@ -448,7 +466,9 @@ def test_the_apps_own_flights_as_ulogs_are_fitted_where_fly_started_them(flown, 
         recording_as_ulog(src, dst)
         fitted = find_mission_start(read_flight_log(dst))
         assert fitted.mission.name == name and fitted.method == "fitted"
-        assert abs(fitted.start_s - recorded.start_s) < 0.05, (fitted, recorded)
+        held_back = first_setpoint_off_the_start(src, recorded.start_s) - recorded.start_s
+        late = max(0.0, held_back - 1.0 / 50.0)  # beyond fly's setpoint period (50 Hz)
+        assert abs(fitted.start_s - recorded.start_s) < 0.05 + late, (fitted, recorded, late)
         if name == "helix":
             assert fitted.hold_start_s == pytest.approx(recorded.hold_start_s, abs=0.05)
         else:
