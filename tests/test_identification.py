@@ -48,6 +48,10 @@ def _helix_rms(vehicle, seeds=(0, 1)) -> float:
     return float(np.mean([fly_target(scenario, ctrl, s).metrics()["horizontal"] for s in seeds]))
 
 
+# the drawn profiles' tests on one worker: xdist's loadgroup would fly them once per worker
+DRAWN_GROUP = pytest.mark.xdist_group("identification_drawn")
+
+
 @pytest.fixture(scope="module")
 def drawn():
     """(truth, identified result) per drawn profile, logged at 500 Hz (PX4's sysid profile
@@ -81,6 +85,7 @@ def _errors(truth, result) -> dict[str, float]:
 
 
 @pytest.mark.slow
+@DRAWN_GROUP
 def test_drawn_profiles_are_identified_within_the_issues_bounds(drawn):
     for truth, result in drawn:
         e = _errors(truth, result)
@@ -96,6 +101,7 @@ def test_drawn_profiles_are_identified_within_the_issues_bounds(drawn):
 
 
 @pytest.mark.slow
+@DRAWN_GROUP
 def test_the_identified_profile_predicts_the_helix_as_the_truth_does(drawn):
     for truth, result in drawn[:2]:
         true_rms, got_rms = _helix_rms(truth), _helix_rms(result.profile)

@@ -104,6 +104,10 @@ class Client:
         return [(t, m) for t, m in self.msgs if m.get_type() == kind]
 
 
+# the session's tests on one worker: xdist's loadgroup would fly it once per worker
+SESSION_GROUP = pytest.mark.xdist_group("sim_attitude_session")
+
+
 @pytest.fixture(scope="module")
 def session():
     with running_vehicle(vehicle=SIH, environment=ENVIRONMENTS["px4-gps"], speed_factor=SPEED,
@@ -175,6 +179,7 @@ def doublet_figures(att, t0, col):
                 hold_neg=deg[neg][tt[neg] >= 1.5].mean(), rise_s=ts[np.argmax(x > 4.5)])
 
 
+@SESSION_GROUP
 def test_identification_stream_rates_as_real_px4(session):
     """The requests are accepted, REQUEST_MESSAGE 375 denied, as PX4 answered. Rates over
     the attitude part of the flight: 100 Hz streams at 100 (PX4 98.8); HIGHRES_IMU from the
@@ -196,6 +201,7 @@ def test_identification_stream_rates_as_real_px4(session):
     assert got["HIGHRES_IMU"] == pytest.approx(REAL_RATES_HZ["HIGHRES_IMU"], rel=0.03)
 
 
+@SESSION_GROUP
 def test_imu_and_actuator_messages_carry_what_px4_fills_them_with(session):
     """HIGHRES_IMU: the raw gyro (noisy, unfiltered: it jitters from sample to sample more
     than ATTITUDE's filtered rates) and the specific force (about -g on z in a hover);
@@ -217,6 +223,7 @@ def test_imu_and_actuator_messages_carry_what_px4_fills_them_with(session):
     assert all(m.servo5_raw == 900 and m.servo16_raw == 900 for m in servo)
 
 
+@SESSION_GROUP
 def test_offboard_attitude_entry_and_the_doublets_answer_as_real_px4(session):
     """Offboard is entered with the stream running (Hold before), and the attitude follows
     the setpoints as real PX4's did. Tolerances: peaks, troughs and holds within 0.5 deg
@@ -240,6 +247,7 @@ def test_offboard_attitude_entry_and_the_doublets_answer_as_real_px4(session):
         assert np.abs(np.degrees(att[sel, other])).max() < 1.5
 
 
+@SESSION_GROUP
 def test_offboard_thrust_is_the_collective_thrust(session):
     """Thrust 0.56 for 1 s (0.07 above hover, no altitude loop): the vertical speed grows as
     real PX4's did, -0.72 m/s after 1 s; within 0.15 m/s (the real vehicle hovered at 0.503
@@ -264,6 +272,7 @@ def test_offboard_thrust_is_the_collective_thrust(session):
     assert thr and all(x == pytest.approx(0.56) for x in thr)
 
 
+@SESSION_GROUP
 def test_offboard_loss_applies_to_the_attitude_stream(session):
     """The stream stopped: PX4 said "Failsafe activated" 1.10 s after the last setpoint
     (COM_OF_LOSS_T 1 s) and held position. Here the loss timeout is at least 0.3 wall
@@ -276,6 +285,7 @@ def test_offboard_loss_applies_to_the_attitude_stream(session):
     assert marks["mode_after_loss"] is Mode.POSITION
 
 
+@SESSION_GROUP
 def test_offboard_body_rates_bypass_the_attitude_loop(session):
     """SET_ATTITUDE_TARGET with mask 128 (MAVSDK's set_attitude_rate): 0.5 rad/s of roll
     rate for 0.2 s rolls the vehicle 0.1 rad, and at zero rate it stays rolled (an attitude

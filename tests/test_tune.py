@@ -220,7 +220,9 @@ def test_malformed_space_files_are_refused(tmp_path, text, match):
     (["--dask", "notaurl"], 1, "cannot reach the Dask scheduler at notaurl"),
     (["--mission", "circle"], 1, "unknown mission 'circle'"),
 ])
-def test_bad_tune_input_is_one_line(tmp_path, capsys, argv, code, match):
+def test_bad_tune_input_is_one_line(tmp_path, capsys, monkeypatch, argv, code, match):
+    # Dask retries a refused loopback connection for the whole timeout: 0.5 s says the same
+    monkeypatch.setattr("rcac_companion.tuning.search.DASK_CONNECT_TIMEOUT_S", 0.5)
     argv = [a.format(tmp=tmp_path) for a in argv] + ["--out", str(tmp_path / "o")]
     if "--budget" not in argv:
         argv += ["--budget", "2"]

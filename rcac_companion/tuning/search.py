@@ -75,6 +75,7 @@ MAX_SEED = 2**32 - 1
 """Seeds are 32-bit: scipy's differential evolution seeds numpy's legacy generator."""
 MAX_LEVELS = 1000
 """Most grid levels (``points``) of one dimension."""
+DASK_CONNECT_TIMEOUT_S = 5.0  # Dask retries a refused connection until this passes [s]
 MAX_GRID = 100_000
 """Most points of a whole grid searched without a budget (the CLI's largest --budget)."""
 
@@ -463,7 +464,7 @@ class Executor:
                 raise RcacError("Dask is not installed: pip install 'rcac-companion[dask]'") \
                     from None
             try:
-                self._client = Client(dask_address, timeout=5)
+                self._client = Client(dask_address, timeout=DASK_CONNECT_TIMEOUT_S)
             except (OSError, TimeoutError, ValueError) as exc:
                 raise RcacError(f"cannot reach the Dask scheduler at {dask_address}: {exc}") \
                     from None
