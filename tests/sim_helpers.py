@@ -12,14 +12,24 @@ from rcac_companion.flight.embedded_vehicle import free_instance  # noqa: E402
 from sim.mavlink_vehicle import SimulatedVehicle, SimVehicleConfig  # noqa: E402
 from sim.vehicles import X500  # noqa: E402
 
+# first instance per pytest-xdist worker (gw0, gw1, ...): see first_test_instance
+WORKER_FIRST_INSTANCE = (20, 35, 15, 40)
+
 
 def first_test_instance() -> int:
-    """The first simulated-vehicle instance of this test process: 20 + 15 per pytest-xdist
-    worker (gw0: 20-24, gw1: 35-39, ...). Instances 10, 30 or 40 apart share a port (one's
-    ground-station port is the other's API or local port), so two workers' ranges are never
-    a multiple of 10 apart, and within one both are never started at once."""
+    """The first simulated-vehicle instance of this test process (five per pytest-xdist
+    worker: gw0 20-24, gw1 35-39, gw2 15-19, gw3 40-44). Instances 10, 30 or 40 apart share
+    a port (one's ground-station port is the other's API or local port), so no two workers'
+    ranges hold such a pair, and within one both are never started at once. The first three
+    also keep clear of the instances a few tests pick themselves (60, 70, 75-95); gw3's
+    meets them and relies on :func:`free_instance`, which skips an instance whose ports a
+    running vehicle holds."""
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    return 20 + 15 * int(worker[2:] or 0)
+    n = int(worker[2:] or 0)
+    if n >= len(WORKER_FIRST_INSTANCE):
+        raise RuntimeError(f"worker {worker}: at most {len(WORKER_FIRST_INSTANCE)} workers "
+                           "(pyproject.toml's --maxprocesses)")
+    return WORKER_FIRST_INSTANCE[n]
 
 
 @contextlib.contextmanager
