@@ -420,12 +420,22 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     # zero (-0.035 N/m) and, with the thrust scale measured in PX4's Hold (no thrust offset
     # left to hold the vehicle up against the climb's lag), moved 0.05-0.15 N/m in 40 s in
     # the flights measured (docs/flight.md): held here to 0.3 N/m, twice the largest seen
-    rel = outer_relative_change(learn["start_outer"], learn["final_outer"])
-    assert 0.0 < np.delete(rel.ravel(), 8).max() <= 0.2, rel
-    assert abs(learn["final_outer"][2][2] - learn["start_outer"][2][2]) < 0.3, rel
+    # (the adaptation's own move: the applied x and y rows over the swing monitor's factor)
+    swing = learn["swing"]
+    factor = np.array([swing["factor"]["x"], swing["factor"]["y"], 1.0])[:, None]
+    own = np.asarray(learn["final_outer"]) / factor
+    rel = outer_relative_change(learn["start_outer"], own)
+    assert 0.0 < np.delete(rel.ravel(), 8).max() <= 0.2, (rel, swing)
+    assert abs(own[2][2] - learn["start_outer"][2][2]) < 0.3, rel
     assert 40.0 <= learn["learned_s"] <= 46.0  # the transfer, the hold, the mission
     assert learn["supervisor_breach"] is None and fixed["learning"]["max_relative_change"] == 0
-    assert learn["swing"]["backoffs"] == [], learn["swing"]  # nothing swings on the x500
+    # nothing swings on the x500 flown on time. A loaded machine that holds the loop back
+    # (setpoint gaps in the mission: 0.1-0.2 s with x5 -> x2.5 in one 3-worker suite run)
+    # adds a delay that swung y by 0.18 m and growing: backing that off is the monitor's job
+    t0 = doc["timing"]["mission_t0_s"]
+    held_back = [g for g in doc["timing"]["setpoint_gaps"]["list"] if t0 <= g[0] <= t0 + 40]
+    assert not swing["backoffs"] or held_back, swing
+    assert min(swing["factor"].values()) >= 0.6 - 1e-9
     # the gains over time in the recording, the last row the final gains
     t, g = read_outer_gains(Path(doc["recording"]))
     assert len(t) >= 0.9 * 40 * 50 and np.allclose(g[-1], np.ravel(learn["final_outer"]))
@@ -454,7 +464,8 @@ def test_learning_from_the_sim_learned_gains_flies_no_worse_and_uploads_verified
     prov = saved.provenance
     assert prov["complete"] and prov["vehicle"]["name"] == "x500"
     assert prov["flight"] == doc["recording"] and prov["created_utc"]
-    assert prov["swing"] == {"amplitude_m": 0.1, "backoffs": 0, "factor": {"x": 1.0, "y": 1.0}}
+    assert prov["swing"] == {"amplitude_m": 0.1, "backoffs": len(swing["backoffs"]),
+                             "factor": swing["factor"]}
     # uploaded (verified): what is on the vehicle is the mapping of the learned gains
     from rcac_companion.transfer.px4_mapping import gains_to_px4, with_phase_margin
 
