@@ -805,10 +805,10 @@ MUTANTS: list[Mutant] = [
        ("all(h[k + 1] >= lim.undamped_ratio * h[k] for k in (0, 1))",
         "all(h[k + 1] >= lim.undamped_ratio * h[k] for k in (1,))")),
     _m("swing_monitor-03", SW, "half cycles begun before the mission count",
-       ("                if self._began_armed[i]:", "                if True:")),
+       ("            if self._began_armed[i]:", "            if True:")),
     _m("swing_monitor-04", SW, "the factor jumps to its target",
-       ("self.factor[i] += min(max(self.target[i] - self.factor[i], -step), step)",
-        "self.factor[i] = self.target[i]")),
+       ("self.factor += np.clip(self.target - self.factor, -step, step)",
+        "self.factor = self.target.copy()")),
     _m("swing_monitor-05", SW, "no floor",
        ("self.target[i] = max(self.target[i] * lim.step, lim.floor)",
         "self.target[i] = self.target[i] * lim.step")),
@@ -818,6 +818,8 @@ MUTANTS: list[Mutant] = [
        ("peak > lim.amplitude_m and undamped", "peak > lim.amplitude_m")),
     _m("swing_monitor-08", SW, "a transient after a quiet spell counts (size of the two before)",
        ("min(h[:2]) > 0.5 * lim.amplitude_m\n                    and ", "")),
+    _m("swing_monitor-09", SW, "missed ticks not filled in (one filter sample a tick)",
+       ("n = max(min(int(round(max(dt_s, 0.0) * self.rate_hz)),", "n = max(min(1,")),
 ]
 
 

@@ -50,6 +50,36 @@ def test_amplitude_of_a_sine_in_the_band_is_its_amplitude():
     assert m.amplitude[0] == pytest.approx(0.3, rel=0.08) and m.amplitude[1] == 0.0
 
 
+def every_nth_tick(x, step: int, dt_per_tick: float) -> tuple[SwingMonitor, int]:
+    """The monitor fed every ``step``-th sample of ``x`` (north), each tick saying
+    ``dt_per_tick`` [s] since the last: the monitor and the half cycles it counted."""
+    m = SwingMonitor(RATE, SwingLimits(amplitude_m=0.0))
+    count, last = 0, None
+    for k in range(0, len(x), step):
+        m.update(k * DT, dt_per_tick, (x[k], 0.0), True)
+        if m.half_cycles[0] and m.half_cycles[0][-1] is not last:
+            count, last = count + 1, m.half_cycles[0][-1]
+    return m, count
+
+
+@pytest.mark.parametrize("every", [2, 3])
+def test_missed_ticks_are_filled_in_so_a_loaded_loop_reads_the_swing_it_has(every):
+    """A 1.2-Hz swing of 0.3 m with only every 2nd or 3rd tick sent (a loaded companion):
+    the missed samples filled in on the line between ticks, the monitor reads what it reads
+    at full rate (the band-pass's gain there times 0.3 m), half cycle for half cycle. Run one
+    sample a tick, as if no tick were missed, it sees 2.4 or 3.6 Hz, past the band."""
+    t = np.arange(0.0, 20.0, DT)
+    x = 0.3 * np.sin(2 * math.pi * 1.2 * t)
+    _, h = sosfreqz(band_pass_sos(RATE, SwingLimits().band_hz), worN=[1.2], fs=RATE)
+    full, n_full = every_nth_tick(x, 1, DT)
+    late, n_late = every_nth_tick(x, every, every * DT)
+    squeezed, _ = every_nth_tick(x, every, DT)
+    assert full.amplitude[0] == pytest.approx(0.3 * abs(h[0]), rel=0.03)
+    assert late.amplitude[0] == pytest.approx(full.amplitude[0], rel=0.05)
+    assert n_late == pytest.approx(n_full, abs=1) and n_full == pytest.approx(2 * 1.2 * 20, abs=2)
+    assert squeezed.amplitude[0] < 0.8 * full.amplitude[0]  # what the fill is for
+
+
 def test_a_lasting_swing_backs_its_axis_off_in_steps_to_the_floor_slewing():
     lim = SwingLimits(amplitude_m=0.15, step=0.85, floor=0.6, hold_s=4.0, rate_per_s=0.05)
     m = SwingMonitor(RATE, lim)

@@ -545,7 +545,8 @@ class InFlightLearningFlight(OffboardFlight):
 
         t = self.now()
         period = 1.0 / self.plan.rate_hz
-        dt = period if self._last_t is None else min(max(t - self._last_t, 0.0), 3 * period)
+        elapsed = period if self._last_t is None else max(t - self._last_t, 0.0)
+        dt = min(elapsed, 3 * period)  # the law's and the RCAC's step
         self._last_t = t
         learning = self.config.learn and self.phase in ("transfer", "mission")
         est_p = self.tel.position if self.tel.position is not None else np.asarray(pos)
@@ -553,7 +554,7 @@ class InFlightLearningFlight(OffboardFlight):
             self.rcac.advance(dt, *self._held)
             theta = self.rcac.gains()
             if self.swing is not None:  # the horizontal gains backed off a swing
-                for line in self.swing.update(t, dt, est_p[:2] - np.asarray(pos)[:2],
+                for line in self.swing.update(t, elapsed, est_p[:2] - np.asarray(pos)[:2],
                                               self.phase == "mission"):
                     self.event("warning", line)
                 theta[:2] *= self.swing.factor[:, None]

@@ -13,8 +13,10 @@ horizontal axis (north, east),
 
 - the tracking error [m] is band-passed around the outer loop's crossover
   (``SwingLimits.band_hz``, a 2nd-order Butterworth band-pass designed with
-  :func:`scipy.signal.butter` at the setpoint rate and run as biquads, one sample a tick);
-  the mission's own slow error (the helix's lag at 0.016 Hz) is outside the band;
+  :func:`scipy.signal.butter` at the setpoint rate and run as biquads, one sample a
+  setpoint period: a late tick that missed periods first fills them in, linearly from the
+  last error, so that a loaded loop does not squeeze its time and read a swing faster than
+  it is); the mission's own slow error (the helix's lag at 0.016 Hz) is outside the band;
 - the swing is read from that signal's half cycles, between two of its zero crossings: the
   peak of each (|band-passed error| [m]) and its ratio to the one before. A transient
   that dies out (what is left of the transfer to the mission's start at its first seconds:
@@ -54,6 +56,7 @@ import numpy as np
 from rcac_companion.errors import RcacError
 
 AXES = ("x", "y")
+MAX_FILLED_S = 1.0  # a late tick fills in at most this much of the filter's samples [s]
 
 
 @dataclass(frozen=True)
@@ -119,7 +122,9 @@ class SwingMonitor:
 
     def __init__(self, rate_hz: float, limits: SwingLimits = SwingLimits()) -> None:
         self.limits = limits
+        self.rate_hz = float(rate_hz)
         self.sos = band_pass_sos(rate_hz, limits.band_hz)
+        self._last_error = None  # (north, east) [m] of the last tick
         self._state = np.zeros((len(AXES), self.sos.shape[0], 2))  # transposed direct form II
         self._sign = np.zeros(len(AXES))  # of the band-passed error in the running half cycle
         self._running = np.zeros(len(AXES))  # its peak so far [m]
@@ -156,23 +161,39 @@ class SwingMonitor:
 
     def update(self, t_s: float, dt_s: float, error_m, armed: bool) -> list[str]:
         """One tick: ``error_m`` (north, east) tracking error [m] after ``dt_s`` [s] of flight
-        time; ``armed``: back-offs allowed (the mission; the transfer's own error is in the
-        band). Returns what it did, one line per back-off (for the flight's events)."""
+        time since the last tick; ``armed``: back-offs allowed (the mission; the transfer's
+        own error is in the band). A ``dt_s`` of n setpoint periods runs the filter n times,
+        the n - 1 missed samples on the line from the last tick's error (at most
+        :data:`MAX_FILLED_S` of them). Returns what it did, one line per back-off (for the
+        flight's events)."""
         lim, said = self.limits, []
-        for i, axis in enumerate(AXES):
-            y = self._filter(i, float(error_m[i]))
-            sign = math.copysign(1.0, y) if y != 0.0 else self._sign[i]
-            if sign != self._sign[i] and self._sign[i] != 0.0:  # a half cycle ended
-                if self._began_armed[i]:
-                    said += self._half_cycle(i, axis, float(self._running[i]), t_s)
-                else:
-                    self.half_cycles[i].clear()
-                self._running[i] = 0.0
-                self._began_armed[i] = armed
-            self._sign[i] = sign
-            self._running[i] = max(self._running[i], abs(y))
-            step = lim.rate_per_s * max(dt_s, 0.0)
-            self.factor[i] += min(max(self.target[i] - self.factor[i], -step), step)
+        error = np.asarray(error_m, dtype=float)[:2]
+        n = max(min(int(round(max(dt_s, 0.0) * self.rate_hz)),
+                    int(MAX_FILLED_S * self.rate_hz)), 1)
+        last = error if self._last_error is None else self._last_error
+        self._last_error = error
+        for k in range(1, n + 1):
+            x = last + (error - last) * (k / n)
+            t = t_s - (n - k) / self.rate_hz
+            for i, axis in enumerate(AXES):
+                said += self._sample(i, axis, float(x[i]), t, armed)
+        step = lim.rate_per_s * max(dt_s, 0.0)
+        self.factor += np.clip(self.target - self.factor, -step, step)
+        return said
+
+    def _sample(self, i: int, axis: str, x: float, t_s: float, armed: bool) -> list[str]:
+        """One setpoint period's sample ``x`` [m] of axis ``i`` at flight time ``t_s``."""
+        y, said = self._filter(i, x), []
+        sign = math.copysign(1.0, y) if y != 0.0 else self._sign[i]
+        if sign != self._sign[i] and self._sign[i] != 0.0:  # a half cycle ended
+            if self._began_armed[i]:
+                said = self._half_cycle(i, axis, float(self._running[i]), t_s)
+            else:
+                self.half_cycles[i].clear()
+            self._running[i] = 0.0
+            self._began_armed[i] = armed
+        self._sign[i] = sign
+        self._running[i] = max(self._running[i], abs(y))
         return said
 
     def _half_cycle(self, i: int, axis: str, peak: float, t_s: float) -> list[str]:
