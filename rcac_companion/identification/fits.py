@@ -377,9 +377,9 @@ def fit_rotation(data: IdentificationData, command: Series, command_source: str,
     if starts.size < 2:
         return None
     w_u, y_u = wf[idx].T, yf[idx].T  # (3, n)
-    wstats = [np.stack([_block_sums(w_u[a], starts), _block_sums(y_u[a], starts),
-                        _block_sums(w_u[a] ** 2, starts), _block_sums(w_u[a] * y_u[a], starts),
-                        _block_sums(y_u[a] ** 2, starts)]) for a in range(3)]
+    wstats = np.stack([_block_sums(w_u, starts), _block_sums(y_u, starts),
+                       _block_sums(w_u ** 2, starts), _block_sums(w_u * y_u, starts),
+                       _block_sums(y_u ** 2, starts)])  # (5, 3 axes, n_blocks)
 
     def stats_at(taus: np.ndarray, delays: np.ndarray) -> np.ndarray:
         """(n_tau, n_delay, 3 axes, n_blocks, 6)."""
@@ -387,9 +387,8 @@ def fit_rotation(data: IdentificationData, command: Series, command_source: str,
         for i, tau in enumerate(taus):
             lagged = _lag(grid, cf, float(tau))
             for j, dl in enumerate(delays):
-                s = _shift(grid, lagged, float(dl))[idx].T
-                for a in range(3):
-                    out[i, j, a] = _axis_stats(s[a], w_u[a], y_u[a], starts, wstats[a])
+                s = _shift(grid, lagged, float(dl))[idx].T  # the three axes at once
+                out[i, j] = _axis_stats(s, w_u, y_u, starts, wstats)
         return out
 
     # per-axis quality at the coarse optimum decides which axes take part in the joint lag
